@@ -1,0 +1,50 @@
+"""EfficientPose for Keras 3: single-shot 6D pose estimation (Bukschat & Vetter, 2020).
+
+The project runs from its checkout (``model``, ``layers`` and ``eval`` are not installed
+into site-packages); ``pip install -e .`` installs the dependencies and console scripts.
+"""
+from setuptools import setup
+
+INSTALL_REQUIRES = [
+    "tensorflow==2.21.*",  # Keras 3 comes with it
+    "numpy>=2,<3",
+    "opencv-python-headless>=4.10,<5",
+    "plyfile>=1.1,<2",
+    # The maintained imgaug fork: imgaug 0.4.0 fails to import under NumPy 2 (np.sctypes).
+    "imaug==0.4.3",
+    "scipy>=1.13,<2",
+    "pyyaml>=6,<7",
+    "tqdm>=4.66,<5",
+    "matplotlib>=3.8,<4",
+    "scikit-image>=0.24,<1",  # ships the photographs synthesize.py uses as backgrounds
+]
+
+EXTRAS_REQUIRE = {
+    "dev": ["pytest>=8,<10", "ruff>=0.6"],
+    "deploy": ["tf2onnx>=1.16", "onnx>=1.16", "onnxruntime>=1.18", "openvino>=2024.0"],
+}
+
+ENTRY_POINTS = {
+    "console_scripts": [
+        "efficientpose-synthesize=synthesize:main",
+        "efficientpose-train=train:main",
+        "efficientpose-evaluate=evaluate:main",
+        "efficientpose-inference=inference:main",
+        "efficientpose-export=export:main",
+        "efficientpose-benchmark=benchmark:main",
+        "efficientpose-debug=debug:main",
+    ]
+}
+
+setup(
+    name="efficientpose-keras",
+    version="0.1.0",
+    description="EfficientPose 6D object pose estimation for Keras 3 / TensorFlow 2",
+    python_requires=">=3.10,<3.13",
+    py_modules=[
+        "synthesize", "train", "evaluate", "inference", "export", "benchmark", "debug",
+    ],
+    install_requires=INSTALL_REQUIRES,
+    extras_require=EXTRAS_REQUIRE,
+    entry_points=ENTRY_POINTS,
+)

@@ -1,0 +1,20 @@
+"""Shared fixtures. Real-data tests skip cleanly when ../shared/data/lmo_sample is absent."""
+import os
+import pathlib
+
+import pytest
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+LMO_SAMPLE = pathlib.Path(
+    os.environ.get("LMO_SAMPLE", REPO_ROOT.parent / "shared" / "data" / "lmo_sample")
+)
+
+
+@pytest.fixture(scope="session")
+def lmo_sample():
+    """Root of the real Occlusion-Linemod sample, or skip."""
+    if not (LMO_SAMPLE / "linemod_preprocessed").is_dir():
+        pytest.skip(f"real sample data not found at {LMO_SAMPLE}")
+    return LMO_SAMPLE
