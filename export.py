@@ -1,0 +1,369 @@
+"""Exports a trained EfficientPose prediction model for deployment, and checks the export.
+
+Formats (``--format``):
+
+- ``saved_model``: a TensorFlow SavedModel with a ``serving_default`` signature; inputs ``image``
+  (B, S, S, 3) float32 in [0, 255] and ``camera_parameters`` (B, 6), outputs ``boxes``,
+  ``scores``, ``labels``, ``rotations`` and ``translations``. The batch size is free.
+- ``tflite``: TFLite flatbuffer with the same signature (batch 1). NMS stays in the graph; the
+  converter is allowed TensorFlow ops (``SELECT_TF_OPS``) for what TFLite lacks.
+- ``onnx``: ONNX (opset 17, batch 1) through tf2onnx, with NMS in the graph. The concrete function
+  is frozen first (``convert_variables_to_constants_v2`` then ``tf2onnx.convert.from_graph_def``):
+  converting the Keras model or the unfrozen function turns the constants of EfficientNet's
+  in-graph Normalization layer into required graph inputs (seen with TF 2.21 + tf2onnx 1.17).
+- ``openvino``: OpenVINO IR (``.xml`` + ``.bin``), converted from the ONNX export.
+
+After exporting, the file is loaded back through ``runtime.load_predictor`` and compared with the
+Keras model on the same inputs (``--no-verify`` skips it): the same kept detections (labels and
+count), and boxes, scores, rotations and translations within ``PARITY_RTOL`` relative error.
+
+Example:
+    python export.py --weights snapshots/phi_0_occlusion_best.keras --format onnx --output model.onnx
+"""
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+import runtime
+
+FORMATS = ("saved_model", "tflite", "onnx", "openvino")
+ONNX_OPSET = 17
+# Parity tolerance of an export against Keras: relative to the largest magnitude of each output
+# (so a near-zero component is not held to an impossible relative bound).
+PARITY_RTOL = 1e-3
+DEFAULT_EXTENSIONS = {"saved_model": "", "tflite": ".tflite", "onnx": ".onnx", "openvino": ".xml"}
+
+
+class ExportError(RuntimeError):
+    """A converter is missing or failed, or the export does not match the Keras model."""
+
+
+def serving_function(prediction_model, batch_size=None):
+    """A ``tf.function`` with the serving signature: named inputs in, named outputs out.
+
+    Args:
+        prediction_model (keras.Model): the Keras prediction model.
+        batch_size (int | None): fixed batch size, or None for a free one.
+
+    Returns:
+        tf.types.experimental.GenericFunction: call with ``image``, ``camera_parameters``.
+    """
+    import tensorflow as tf
+
+    size = int(prediction_model.inputs[0].shape[1])
+    signature = [
+        tf.TensorSpec((batch_size, size, size, 3), tf.float32, name="image"),
+        tf.TensorSpec((batch_size, 6), tf.float32, name="camera_parameters"),
+    ]
+
+    def serve(image, camera_parameters):
+        outputs = runtime.call_prediction_model(prediction_model, image, camera_parameters)
+        # Named identities give the frozen graph (ONNX, OpenVINO) stable output tensor names.
+        return {name: tf.identity(outputs[name], name=name) for name in runtime.OUTPUT_NAMES}
+
+    return tf.function(serve, input_signature=signature)
+
+
+def export_saved_model(prediction_model, output, batch_size=None):
+    """Writes a SavedModel whose ``serving_default`` signature has the named inputs and outputs.
+
+    Args:
+        prediction_model (keras.Model): the Keras prediction model.
+        output (str): directory to create.
+        batch_size (int | None): None keeps the batch size free.
+
+    Returns:
+        str: ``output``.
+    """
+    import keras
+
+    archive = keras.export.ExportArchive()
+    archive.track(prediction_model)
+    function = serving_function(prediction_model, batch_size)
+    archive.add_endpoint("serving_default", function)
+    archive.write_out(output, verbose=False)
+    return output
+
+
+def frozen_graph_def(prediction_model, batch_size=1):
+    """The serving function as a GraphDef with every variable folded into a constant.
+
+    Args:
+        prediction_model (keras.Model): the Keras prediction model.
+        batch_size (int): fixed batch size.
+
+    Returns:
+        tuple: (graph_def, input tensor names, {output name: tensor name}).
+    """
+    from tensorflow.python.framework.convert_to_constants import convert_variables_to_constants_v2
+
+    concrete = serving_function(prediction_model, batch_size).get_concrete_function()
+    frozen = convert_variables_to_constants_v2(concrete)
+    input_names = [tensor.name for tensor in frozen.inputs]
+    output_tensors = frozen.structured_outputs
+    output_names = {name: output_tensors[name].name for name in runtime.OUTPUT_NAMES}
+    return frozen.graph.as_graph_def(), input_names, output_names
+
+
+def export_onnx(prediction_model, output, batch_size=1, opset=ONNX_OPSET):
+    """Writes an ONNX model with inputs ``image``, ``camera_parameters`` and the named outputs.
+
+    Args:
+        prediction_model (keras.Model): the Keras prediction model.
+        output (str): the ``.onnx`` file.
+        batch_size (int): fixed batch size (1: what inference runs).
+        opset (int): ONNX opset.
+
+    Returns:
+        str: ``output``.
+    """
+    tf2onnx = _require("tf2onnx", "onnx")
+    graph_def, input_names, output_names = frozen_graph_def(prediction_model, batch_size)
+    renames = {tensor: name for name, tensor in output_names.items()}
+    renames.update({name: name.split(":")[0] for name in input_names})
+    tf2onnx.convert.from_graph_def(
+        graph_def,
+        input_names=input_names,
+        output_names=list(output_names.values()),
+        opset=opset,
+        tensors_to_rename=renames,
+        output_path=output,
+    )
+    return output
+
+
+def export_tflite(prediction_model, output, batch_size=1):
+    """Writes a TFLite model with a ``serving_default`` signature (NMS in the graph).
+
+    Args:
+        prediction_model (keras.Model): the Keras prediction model.
+        output (str): the ``.tflite`` file.
+        batch_size (int): fixed batch size.
+
+    Returns:
+        str: ``output``.
+    """
+    import tensorflow as tf
+
+    with tempfile.TemporaryDirectory() as scratch:
+        saved_model = export_saved_model(prediction_model, os.path.join(scratch, "saved_model"), batch_size)
+        converter = tf.lite.TFLiteConverter.from_saved_model(saved_model, signature_keys=["serving_default"])
+        # TensorFlow ops for anything without a TFLite builtin; NMS itself maps to a builtin.
+        converter.target_spec.supported_ops = [tf.lite.OpsSet.TFLITE_BUILTINS, tf.lite.OpsSet.SELECT_TF_OPS]
+        flatbuffer = converter.convert()
+    with open(output, "wb") as file:
+        file.write(flatbuffer)
+    return output
+
+
+def export_openvino(prediction_model, output, batch_size=1):
+    """Writes an OpenVINO IR (``output`` .xml plus its .bin), converted from the ONNX export.
+
+    Args:
+        prediction_model (keras.Model): the Keras prediction model.
+        output (str): the ``.xml`` file.
+        batch_size (int): fixed batch size.
+
+    Returns:
+        str: ``output``.
+    """
+    openvino = _require("openvino")
+    with tempfile.TemporaryDirectory() as scratch:
+        onnx_path = export_onnx(prediction_model, os.path.join(scratch, "model.onnx"), batch_size)
+        converted = openvino.convert_model(onnx_path)
+        # Weights stay f32: compressing them to f16 would cost the 1e-3 parity with Keras.
+        openvino.save_model(converted, output, compress_to_fp16=False)
+    return output
+
+
+EXPORTERS = {
+    "saved_model": export_saved_model,
+    "tflite": export_tflite,
+    "onnx": export_onnx,
+    "openvino": export_openvino,
+}
+
+
+def _require(*modules):
+    """Imports the converter packages, with an install hint instead of a bare ImportError."""
+    import importlib
+
+    loaded = []
+    for name in modules:
+        try:
+            loaded.append(importlib.import_module(name))
+        except ImportError as error:
+            raise ExportError(f"exporting needs the '{name}' package: pip install -e '.[deploy]'") from error
+    return loaded[0]
+
+
+def export(prediction_model, export_format, output):
+    """Exports in one of ``FORMATS``.
+
+    Args:
+        prediction_model (keras.Model): the Keras prediction model.
+        export_format (str): one of ``FORMATS``.
+        output (str): the file or directory to write.
+
+    Returns:
+        str: the written path.
+    """
+    if export_format not in EXPORTERS:
+        raise ValueError(f"unknown export format {export_format!r}; choose from {FORMATS}")
+    parent = os.path.dirname(os.path.abspath(output))
+    os.makedirs(parent, exist_ok=True)
+    if export_format == "saved_model" and os.path.exists(output):
+        shutil.rmtree(output)
+    return EXPORTERS[export_format](prediction_model, output)
+
+
+def parity_inputs(input_size, seed=0, image=None):
+    """Inputs for the parity check: a given preprocessed image, or a reproducible random one.
+
+    Args:
+        input_size (int): S.
+        seed (int): seed of the random image.
+        image (np.ndarray | None): (S, S, 3) float32 preprocessed image to use instead.
+
+    Returns:
+        tuple: image (1, S, S, 3) float32, camera_parameters (1, 6) float32 (Linemod camera,
+        translation scale 1000, image scale S / 640).
+    """
+    if image is None:
+        image = np.random.default_rng(seed).uniform(0.0, 255.0, (input_size, input_size, 3))
+    camera = np.array([[572.4114, 573.57043, 325.2611, 242.04899, 1000.0, input_size / 640.0]], np.float32)
+    return np.asarray(image, np.float32)[None], camera
+
+
+def compare_outputs(reference, candidate, rtol=PARITY_RTOL):
+    """Compares two prediction outputs: the same kept detections, geometry within ``rtol``.
+
+    Detections are matched by position after both are sorted by score (NMS returns them sorted);
+    two kept detections whose scores tie within float noise may swap, so each candidate detection
+    is matched to the reference detection of the same label with the closest box.
+
+    Args:
+        reference (dict[str, np.ndarray]): Keras outputs.
+        candidate (dict[str, np.ndarray]): the export's outputs.
+        rtol (float): error allowed relative to the largest magnitude of each output.
+
+    Returns:
+        dict: ``detections`` (kept count), ``max_relative_error`` per output.
+
+    Raises:
+        ExportError: a different number of kept detections, different labels, or an error above
+            ``rtol``.
+    """
+    kept_reference = reference["labels"][0] >= 0
+    kept_candidate = candidate["labels"][0] >= 0
+    if kept_reference.sum() != kept_candidate.sum():
+        raise ExportError(f"parity: Keras keeps {kept_reference.sum()} detections, the export {kept_candidate.sum()}")
+    order = _match_detections(reference, candidate, kept_reference, kept_candidate)
+    errors = {}
+    for name in ("boxes", "scores", "rotations", "translations"):
+        expected = reference[name][0][kept_reference]
+        actual = candidate[name][0][kept_candidate][order]
+        scale = max(float(np.abs(expected).max(initial=0.0)), 1e-6)
+        errors[name] = float(np.abs(actual - expected).max(initial=0.0)) / scale
+        if errors[name] > rtol:
+            raise ExportError(f"parity: {name} differ by {errors[name]:.3g} relative (limit {rtol})")
+    return {"detections": int(kept_reference.sum()), "max_relative_error": errors}
+
+
+def _match_detections(reference, candidate, kept_reference, kept_candidate):
+    """Index into the candidate's kept detections for each reference detection."""
+    reference_labels = reference["labels"][0][kept_reference]
+    candidate_labels = candidate["labels"][0][kept_candidate]
+    reference_boxes = reference["boxes"][0][kept_reference]
+    candidate_boxes = candidate["boxes"][0][kept_candidate]
+    order = []
+    free = np.ones(len(candidate_labels), bool)
+    for label, box in zip(reference_labels, reference_boxes):
+        distance = np.abs(candidate_boxes - box).sum(axis=1)
+        distance[(candidate_labels != label) | ~free] = np.inf
+        best = int(np.argmin(distance)) if len(distance) else -1
+        if best < 0 or not np.isfinite(distance[best]):
+            raise ExportError(f"parity: Keras detection of label {label} at {box.round(1)} has no match in the export")
+        free[best] = False
+        order.append(best)
+    return np.asarray(order, dtype=np.int64)
+
+
+def verify(prediction_model, path, export_format, threads=None, image=None):
+    """Loads an export back and compares it with the Keras model on the same inputs.
+
+    Args:
+        prediction_model (keras.Model): the Keras prediction model.
+        path (str): the export.
+        export_format (str): its format.
+        threads (int | None): runtime threads.
+        image (np.ndarray | None): (S, S, 3) preprocessed image; a random one by default.
+
+    Returns:
+        dict: see :func:`compare_outputs`.
+    """
+    keras_predictor = runtime.KerasPredictor(prediction_model)
+    exported = runtime.load_predictor(path, backend=export_format, threads=threads)
+    image, camera = parity_inputs(keras_predictor.input_size, image=image)
+    return compare_outputs(keras_predictor.predict(image, camera), exported.predict(image, camera))
+
+
+def _parse_args(argv):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--weights", required=True,
+                        help="Keras model (.keras) or weights (.weights.h5, with --phi and --num-classes)")
+    parser.add_argument("--format", required=True, choices=FORMATS, dest="export_format")
+    parser.add_argument("--output", help="file or directory to write (default: beside the weights)")
+    parser.add_argument("--phi", type=int, help="φ, for weights files")
+    parser.add_argument("--num-classes", type=int, help="number of classes, for weights files")
+    parser.add_argument("--input-size", type=int, help="input side S, for weights files (default: φ's)")
+    parser.add_argument("--score-threshold", type=float,
+                        help="score threshold baked into the exported NMS (default: the model's)")
+    parser.add_argument("--no-verify", action="store_true", help="skip the parity check against Keras")
+    parser.add_argument("--threads", type=int, help="CPU threads for the parity check")
+    return parser.parse_args(argv)
+
+
+def _default_output(weights, export_format):
+    stem = os.fspath(weights)
+    for suffix in (".weights.h5", ".keras", ".h5"):
+        if stem.endswith(suffix):
+            stem = stem[: -len(suffix)]
+            break
+    return stem + ("_saved_model" if export_format == "saved_model" else "") + DEFAULT_EXTENSIONS[export_format]
+
+
+def main(argv=None):
+    """Command-line entry point; returns 0 on success (parity included unless ``--no-verify``)."""
+    args = _parse_args(argv)
+    import training_info
+
+    info = training_info.load_for_weights(args.weights)
+    phi = args.phi if args.phi is not None else training_info.get(info, "phi")
+    num_classes = args.num_classes if args.num_classes is not None else training_info.num_classes(info)
+    prediction_model = runtime.load_keras_model(args.weights, phi, num_classes, args.input_size, args.score_threshold)
+    output = args.output or _default_output(args.weights, args.export_format)
+    start = time.perf_counter()
+    export(prediction_model, args.export_format, output)
+    print(f"exported {args.export_format} to {output} in {time.perf_counter() - start:.1f} s")
+    if info is not None:
+        training_info.copy_beside(info, output)
+    if not args.no_verify:
+        try:
+            report = verify(prediction_model, output, args.export_format, args.threads)
+        except ExportError as error:
+            print(f"export check FAILED: {error}", file=sys.stderr)
+            return 1
+        errors = ", ".join(f"{name} {value:.2g}" for name, value in report["max_relative_error"].items())
+        print(f"export check passed: {report['detections']} kept detections match Keras; max relative error {errors}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,360 @@
+"""Custom in-graph layers of EfficientPose, all serialisable (``safe_mode=True`` loads them).
+
+Layers that need the anchors (``RegressBoxes``, ``RegressTranslation``) keep only the input size in
+their config and regenerate the anchors with ``anchors.anchors_for_shape`` when built: the anchors
+are graph constants, not weights, so weight files stay independent of the input size and the
+configs stay small.
+
+Example:
+    >>> import numpy as np
+    >>> fuse = wBiFPNAdd()
+    >>> fuse([np.ones((1, 2, 2, 4)), 3 * np.ones((1, 2, 2, 4))]).shape
+    TensorShape([1, 2, 2, 4])
+"""
+import math
+
+import keras
+import numpy as np
+import tensorflow as tf
+from keras import ops
+
+import anchors as anchor_lib
+from geometry import recover_translation_ops
+
+PACKAGE = "EfficientPose"
+
+# Fast normalised fusion (EfficientDet, Tan et al. 2020, eq. 3): O = Σ w_i I_i / (ε + Σ w_j).
+FUSION_EPSILON = 1e-4
+# keras-retinanet box-delta normalisation (docs/CONVENTIONS.md).
+BOX_DELTA_MEAN = 0.0
+BOX_DELTA_STD = 0.2
+# FilterDetections defaults: the original's IoU 0.5 and 100 detections per image.
+NMS_IOU_THRESHOLD = 0.5
+MAX_DETECTIONS = 100
+# Candidates (anchor, class pairs) kept by score before NMS. NMS over all 49k anchors x C classes is
+# what makes a naive prediction graph slow on CPU; with a score threshold of 0.5 real images rarely
+# have more than a few hundred candidates, so 1000 changes no result in practice.
+PRE_NMS_TOP_K = 1000
+# Value of padded detection slots, as in keras-retinanet: labels and scores -1, geometry 0.
+PADDING_LABEL = -1
+PADDING_SCORE = -1.0
+
+
+def _anchors_for(input_size):
+    """(anchors (A, 4), translation_anchors (A, 3)) as float32 arrays for an (H, W) input."""
+    boxes, translation_anchors = anchor_lib.anchors_for_shape(tuple(int(s) for s in input_size))
+    return np.asarray(boxes, np.float32), np.asarray(translation_anchors, np.float32)
+
+
+def _check_input_size(input_size, layer):
+    if input_size is None or len(input_size) != 2:
+        raise ValueError(f"{layer}: input_size must be (height, width), got {input_size!r}")
+    return [int(s) for s in input_size]
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class wBiFPNAdd(keras.layers.Layer):  # noqa: N801 (the original's name, kept for familiarity)
+    """Fast normalised weighted fusion of same-shaped feature maps (EfficientDet eq. 3).
+
+    One scalar weight per input, kept non-negative by a ReLU, normalised by their sum plus
+    ``epsilon``. Weights start at 1/n, i.e. a plain average.
+
+    Args:
+        epsilon (float): added to the weight sum; 1e-4 as in EfficientDet.
+        **kwargs: ``keras.layers.Layer`` arguments (name, dtype, ...).
+    """
+
+    def __init__(self, epsilon=FUSION_EPSILON, **kwargs):
+        super().__init__(**kwargs)
+        self.epsilon = float(epsilon)
+
+    def build(self, input_shape):
+        num_inputs = len(input_shape)
+        self.fusion_weights = self.add_weight(
+            name="fusion_weights",
+            shape=(num_inputs,),
+            initializer=keras.initializers.Constant(1.0 / num_inputs),
+            trainable=True,
+        )
+
+    def call(self, inputs):
+        weights = ops.relu(self.fusion_weights)
+        weighted = ops.sum(ops.stack(inputs, axis=-1) * weights, axis=-1)
+        return weighted / (ops.sum(weights) + self.epsilon)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape[0]
+
+    def get_config(self):
+        return {**super().get_config(), "epsilon": self.epsilon}
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class RegressBoxes(keras.layers.Layer):
+    """Decodes keras-retinanet box deltas into x1, y1, x2, y2 boxes in input pixels.
+
+    box = anchor + (delta · std + mean) · (anchor width, height, width, height).
+
+    Args:
+        input_size (tuple[int, int]): (height, width) of the network input the anchors belong to.
+        mean (float): delta mean of the targets.
+        std (float): delta standard deviation of the targets (0.2).
+        **kwargs: ``keras.layers.Layer`` arguments.
+
+    Call args:
+        deltas: (B, A, 4) predicted deltas.
+
+    Returns:
+        (B, A, 4) boxes, input pixels.
+    """
+
+    def __init__(self, input_size, mean=BOX_DELTA_MEAN, std=BOX_DELTA_STD, **kwargs):
+        super().__init__(**kwargs)
+        self.input_size = _check_input_size(input_size, "RegressBoxes")
+        self.mean = float(mean)
+        self.std = float(std)
+        self._anchor_boxes = _anchors_for(self.input_size)[0]
+
+    def call(self, deltas):
+        anchor_boxes = ops.convert_to_tensor(self._anchor_boxes, dtype=deltas.dtype)[None]
+        width = anchor_boxes[..., 2] - anchor_boxes[..., 0]
+        height = anchor_boxes[..., 3] - anchor_boxes[..., 1]
+        sizes = ops.stack([width, height, width, height], axis=-1)
+        return anchor_boxes + (deltas * self.std + self.mean) * sizes
+
+    def compute_output_shape(self, input_shape):
+        return input_shape
+
+    def get_config(self):
+        return {**super().get_config(), "input_size": list(self.input_size), "mean": self.mean, "std": self.std}
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class ClipBoxes(keras.layers.Layer):
+    """Clips boxes to the image: x to [0, W - 1], y to [0, H - 1] (as keras-retinanet).
+
+    Call args:
+        inputs: [image (B, H, W, C), boxes (B, A, 4) x1, y1, x2, y2 in pixels of ``image``].
+
+    Returns:
+        (B, A, 4) clipped boxes.
+    """
+
+    def call(self, inputs):
+        image, boxes = inputs
+        shape = ops.shape(image)
+        height = ops.cast(shape[1], boxes.dtype)
+        width = ops.cast(shape[2], boxes.dtype)
+        upper = ops.stack([width, height, width, height]) - 1.0
+        return ops.minimum(ops.maximum(boxes, 0.0), upper)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape[1]
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class RegressTranslation(keras.layers.Layer):
+    """Adds the stride-normalised centre offsets to the translation anchors.
+
+    c = anchor centre + offset · stride, in input (resized) pixels; t_z passes through.
+
+    Args:
+        input_size (tuple[int, int]): (height, width) of the network input.
+        **kwargs: ``keras.layers.Layer`` arguments.
+
+    Call args:
+        raw_translation: (B, A, 3) = (offset_x, offset_y, t_z as predicted).
+
+    Returns:
+        (B, A, 3) = (c_x, c_y, t_z), centre in input pixels.
+    """
+
+    def __init__(self, input_size, **kwargs):
+        super().__init__(**kwargs)
+        self.input_size = _check_input_size(input_size, "RegressTranslation")
+        self._translation_anchors = _anchors_for(self.input_size)[1]
+
+    def call(self, raw_translation):
+        translation_anchors = ops.convert_to_tensor(self._translation_anchors, dtype=raw_translation.dtype)[None]
+        stride = translation_anchors[..., 2:3]
+        center = translation_anchors[..., 0:2] + raw_translation[..., 0:2] * stride
+        return ops.concatenate([center, raw_translation[..., 2:3]], axis=-1)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape
+
+    def get_config(self):
+        return {**super().get_config(), "input_size": list(self.input_size)}
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class CalculateTxTy(keras.layers.Layer):
+    """Full translation from the centre point, t_z and the camera input (paper eq. 4-5).
+
+    t_z = t_z,net · translation_scale; the centre is mapped back to the original image
+    (c / image_scale) and t_x, t_y follow from ``geometry.recover_translation_ops`` with the
+    original image's f_x, f_y, p_x, p_y. No camera defaults are hidden here: everything comes from
+    the ``camera_parameters`` input (docs/CONVENTIONS.md).
+
+    Call args:
+        inputs: [center_tz (B, A, 3) from ``RegressTranslation``,
+                 camera_parameters (B, 6) = (f_x, f_y, p_x, p_y, translation_scale, image_scale)].
+
+    Returns:
+        (B, A, 3) translation in the dataset unit.
+    """
+
+    def call(self, inputs):
+        center_tz, camera_parameters = inputs
+        camera = ops.cast(camera_parameters, center_tz.dtype)[:, None, :]
+        fx, fy, px, py = camera[..., 0], camera[..., 1], camera[..., 2], camera[..., 3]
+        translation_scale, image_scale = camera[..., 4], camera[..., 5]
+        center_original = center_tz[..., 0:2] / image_scale[..., None]
+        tz = center_tz[..., 2] * translation_scale
+        return recover_translation_ops(center_original, tz, fx, fy, px, py)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape[0]
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class ScaleRotation(keras.layers.Layer):
+    """Multiplies the raw rotation head output by a constant (π: the head predicts r / π).
+
+    Predicting r / π keeps the head's outputs near unit scale, as in the original EfficientPose.
+
+    Args:
+        factor (float): the scale, π by default.
+        **kwargs: ``keras.layers.Layer`` arguments.
+    """
+
+    def __init__(self, factor=math.pi, **kwargs):
+        super().__init__(**kwargs)
+        self.factor = float(factor)
+
+    def call(self, inputs):
+        return inputs * self.factor
+
+    def compute_output_shape(self, input_shape):
+        return input_shape
+
+    def get_config(self):
+        return {**super().get_config(), "factor": self.factor}
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class RescaleBoxes(keras.layers.Layer):
+    """Maps detected boxes from input pixels to original-image pixels (divide by image_scale).
+
+    Padded detections (label -1) keep their zero boxes.
+
+    Call args:
+        inputs: [boxes (B, D, 4), labels (B, D), camera_parameters (B, 6)].
+
+    Returns:
+        (B, D, 4) boxes in original-image pixels.
+    """
+
+    def call(self, inputs):
+        boxes, labels, camera_parameters = inputs
+        image_scale = ops.cast(camera_parameters[:, 5], boxes.dtype)[:, None, None]
+        valid = ops.cast(labels >= 0, boxes.dtype)[..., None]
+        return boxes / image_scale * valid
+
+    def compute_output_shape(self, input_shape):
+        return input_shape[0]
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class FilterDetections(keras.layers.Layer):
+    """Class-aware NMS that carries rotations and translations through.
+
+    Steps, all batched (no Python loop over classes or images):
+
+    1. Treat every (anchor, class) pair as a candidate with that class's score, and keep the
+       ``pre_nms_top_k`` best (one ``top_k`` over A·C scores). This matches per-class filtering
+       whenever fewer than ``pre_nms_top_k`` pairs pass ``score_threshold``.
+    2. Make NMS class-aware by shifting each candidate box by ``label · (max coordinate + 1)``, so
+       boxes of different classes never overlap, then run one
+       ``tf.image.non_max_suppression_padded`` over the batch.
+    3. Gather boxes, scores, labels, rotations and translations of the survivors; padded slots
+       get label -1, score -1 and zero geometry.
+
+    Args:
+        score_threshold (float): minimum class score of a detection.
+        nms_threshold (float): IoU above which the lower-scored box of the same class is dropped.
+        max_detections (int): D, detections per image.
+        pre_nms_top_k (int): candidates kept before NMS.
+        **kwargs: ``keras.layers.Layer`` arguments.
+
+    Call args:
+        inputs: [boxes (B, A, 4), classification (B, A, C), rotation (B, A, R),
+                 translation (B, A, 3)].
+
+    Returns:
+        dict with ``boxes`` (B, D, 4), ``scores`` (B, D), ``labels`` (B, D) int32,
+        ``rotations`` (B, D, R), ``translations`` (B, D, 3).
+    """
+
+    def __init__(
+        self,
+        score_threshold=0.5,
+        nms_threshold=NMS_IOU_THRESHOLD,
+        max_detections=MAX_DETECTIONS,
+        pre_nms_top_k=PRE_NMS_TOP_K,
+        **kwargs,
+    ):
+        super().__init__(**kwargs)
+        self.score_threshold = float(score_threshold)
+        self.nms_threshold = float(nms_threshold)
+        self.max_detections = int(max_detections)
+        self.pre_nms_top_k = int(pre_nms_top_k)
+
+    def call(self, inputs):
+        boxes, classification, rotation, translation = inputs
+        num_classes = ops.shape(classification)[2]
+        flat_scores = ops.reshape(classification, (ops.shape(classification)[0], -1))
+        top_k = min(self.pre_nms_top_k, int(classification.shape[1] * classification.shape[2]))
+        candidate_scores, candidate_index = ops.top_k(flat_scores, k=top_k, sorted=True)
+        anchor_index = candidate_index // num_classes
+        candidate_labels = candidate_index % num_classes
+        candidate_boxes = ops.take_along_axis(boxes, anchor_index[..., None], axis=1)
+
+        offset = ops.max(candidate_boxes) + 1.0
+        shifted = candidate_boxes + ops.cast(candidate_labels, boxes.dtype)[..., None] * offset
+        # tf.image NMS is the only batched, padded NMS; keras.ops has none.
+        selected, num_valid = tf.image.non_max_suppression_padded(
+            shifted,
+            candidate_scores,
+            max_output_size=self.max_detections,
+            iou_threshold=self.nms_threshold,
+            score_threshold=self.score_threshold,
+            pad_to_max_output_size=True,
+            sorted_input=True,
+        )
+        valid = ops.arange(self.max_detections)[None, :] < ops.cast(num_valid, "int32")[:, None]
+        selected_anchor = ops.take_along_axis(anchor_index, selected, axis=1)
+
+        def gather_anchor(values):
+            return ops.take_along_axis(values, selected_anchor[..., None], axis=1) * ops.cast(
+                valid[..., None], values.dtype
+            )
+
+        scores = ops.where(valid, ops.take_along_axis(candidate_scores, selected, axis=1), PADDING_SCORE)
+        labels = ops.where(valid, ops.take_along_axis(candidate_labels, selected, axis=1), PADDING_LABEL)
+        return {
+            "boxes": gather_anchor(boxes),
+            "scores": scores,
+            "labels": ops.cast(labels, "int32"),
+            "rotations": gather_anchor(rotation),
+            "translations": gather_anchor(translation),
+        }
+
+    def get_config(self):
+        return {
+            **super().get_config(),
+            "score_threshold": self.score_threshold,
+            "nms_threshold": self.nms_threshold,
+            "max_detections": self.max_detections,
+            "pre_nms_top_k": self.pre_nms_top_k,
+        }

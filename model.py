@@ -1,0 +1,523 @@
+"""The EfficientPose network (Bukschat & Vetter 2020) for φ = 0..7, and the vanilla EfficientDet.
+
+The scaling table and the BiFPN topology are data (``PHI_PARAMETERS``, ``BIFPN_NODES``); the
+builders below only interpret them. Every layer is a stock Keras layer or one of the registered
+layers of ``layers.py``, so both models save as ``.keras`` and load with ``safe_mode=True``.
+
+Example:
+    >>> training_model, prediction_model = build_EfficientPose(0, num_classes=1, input_size=128)
+    >>> sorted(prediction_model.output.keys())
+    ['boxes', 'labels', 'rotations', 'scores', 'translations']
+"""
+import collections
+import math
+import pathlib
+
+import keras
+
+import layers as efficientpose_layers
+
+# BatchNormalization settings of EfficientDet / EfficientPose.
+BN_MOMENTUM = 0.997
+BN_EPSILON = 1e-4
+GN_EPSILON = 1e-5
+# Prior probability of the class head's bias (RetinaNet, Lin et al. 2017, Sec. 4.1).
+CLASS_PRIOR_PROBABILITY = 0.01
+# The deepest pyramid level has stride 2^7: the input side must be a multiple of it so that the
+# BiFPN's 2x up-sampling meets the down-sampled maps exactly.
+MAX_STRIDE = 128
+NUM_LEVELS = 5
+FIRST_LEVEL = 3
+
+PhiParameters = collections.namedtuple(
+    "PhiParameters",
+    [
+        "input_size",
+        "bifpn_width",
+        "bifpn_depth",
+        "subnet_depth",  # D_box = D_class; also the rotation / translation subnets' depth
+        "iteration_depth",  # D_iter = 2 + floor(φ / 3) (paper Sec. 3.3)
+        "iteration_steps",  # N_iter = 1 + floor(φ / 3) (paper Sec. 3.3)
+        "num_groups_gn",  # about W / 16 channels per group, but a divisor of W (88 -> 4 at φ=1)
+        "backbone",
+    ],
+)
+
+# Paper Table 1 / the original get_scaled_parameters, extended to φ=7 as the paper does (B7).
+PHI_PARAMETERS = {
+    0: PhiParameters(512, 64, 3, 3, 2, 1, 4, "EfficientNetB0"),
+    1: PhiParameters(640, 88, 4, 3, 2, 1, 4, "EfficientNetB1"),
+    2: PhiParameters(768, 112, 5, 3, 2, 1, 7, "EfficientNetB2"),
+    3: PhiParameters(896, 160, 6, 4, 3, 2, 10, "EfficientNetB3"),
+    4: PhiParameters(1024, 224, 7, 4, 3, 2, 14, "EfficientNetB4"),
+    5: PhiParameters(1280, 288, 7, 4, 3, 2, 18, "EfficientNetB5"),
+    6: PhiParameters(1408, 384, 8, 5, 4, 3, 24, "EfficientNetB6"),
+    7: PhiParameters(1536, 384, 8, 5, 4, 3, 24, "EfficientNetB7"),
+}
+
+# Backbone block groups whose last output is C3, C4, C5 (strides 8, 16, 32). The 1280-channel
+# top convolution of keras.applications is not used, as in EfficientDet.
+BACKBONE_TAP_BLOCKS = (3, 5, 7)
+
+# One BiFPN layer (EfficientDet Fig. 2d). Each node fuses its inputs at ``level``; an input is
+# ("input", level) — the layer's input at that level — or ("node", index) — an earlier node.
+# Inputs from another level are resampled (nearest up-sampling or 3x3/2 max pooling).
+BiFPNNode = collections.namedtuple("BiFPNNode", ["level", "inputs"])
+BIFPN_NODES = (
+    BiFPNNode(6, (("input", 6), ("input", 7))),  # top-down P6
+    BiFPNNode(5, (("input", 5), ("node", 0))),  # top-down P5
+    BiFPNNode(4, (("input", 4), ("node", 1))),  # top-down P4
+    BiFPNNode(3, (("input", 3), ("node", 2))),  # P3 output
+    BiFPNNode(4, (("input", 4), ("node", 2), ("node", 3))),  # bottom-up P4
+    BiFPNNode(5, (("input", 5), ("node", 1), ("node", 4))),  # bottom-up P5
+    BiFPNNode(6, (("input", 6), ("node", 0), ("node", 5))),  # bottom-up P6
+    BiFPNNode(7, (("input", 7), ("node", 6))),  # P7 output
+)
+# Nodes a BiFPN layer returns for P3..P7: the paper's (bottom-up outputs) and the original code's,
+# which returns the top-down nodes for P4..P6 (see build_bifpn).
+BIFPN_OUTPUT_NODES = (3, 4, 5, 6, 7)
+ORIGINAL_BIFPN_OUTPUT_NODES = (3, 2, 1, 0, 7)
+
+
+class WeightsUnavailableError(RuntimeError):
+    """Pretrained weights were asked for but cannot be obtained (no network, missing file)."""
+
+
+def _batch_norm(name):
+    return keras.layers.BatchNormalization(momentum=BN_MOMENTUM, epsilon=BN_EPSILON, name=name)
+
+
+def _separable_conv(filters, name, bias_initializer="zeros"):
+    return keras.layers.SeparableConv2D(
+        filters,
+        kernel_size=3,
+        padding="same",
+        depthwise_initializer=keras.initializers.VarianceScaling(),
+        pointwise_initializer=keras.initializers.VarianceScaling(),
+        bias_initializer=bias_initializer,
+        name=name,
+    )
+
+
+def build_backbone(image_input, backbone_name, weights=None):
+    """keras.applications EfficientNet tapped at C3, C4, C5.
+
+    Args:
+        image_input (KerasTensor): (B, S, S, 3) pixels in [0, 255] (normalised in-graph).
+        backbone_name (str): e.g. ``"EfficientNetB0"``.
+        weights (str | None): None, ``"imagenet"`` or a keras EfficientNet (no-top) ``.h5`` file.
+
+    Returns:
+        tuple[list[KerasTensor], keras.Model]: [C3, C4, C5] and the full backbone model.
+
+    Raises:
+        WeightsUnavailableError: ImageNet weights cannot be downloaded, or the file is missing.
+    """
+    if weights not in (None, "imagenet") and not pathlib.Path(weights).is_file():
+        raise WeightsUnavailableError(f"backbone weights file not found: {weights}")
+    constructor = getattr(keras.applications, backbone_name)
+    try:
+        backbone = constructor(include_top=False, weights=weights, input_tensor=image_input)
+    except Exception as error:  # a download failure surfaces as several exception types
+        if weights != "imagenet":
+            raise
+        raise WeightsUnavailableError(
+            f"could not obtain ImageNet weights for {backbone_name} ({error}). Without network "
+            "access pass a local file instead: --weights path/to/file.weights.h5 (a saved "
+            f"EfficientPose) or a keras {backbone_name.lower()}_notop.h5 file."
+        ) from error
+    names = [layer.name for layer in backbone.layers]
+    taps = []
+    for group in BACKBONE_TAP_BLOCKS:
+        last = [name for name in names if name.startswith(f"block{group}")][-1]
+        taps.append(backbone.get_layer(last).output)
+    return taps, backbone
+
+
+def _resample(feature, from_level, to_level, name):
+    if from_level == to_level:
+        return feature
+    if from_level == to_level + 1:
+        return keras.layers.UpSampling2D(2, interpolation="nearest", name=f"{name}_up")(feature)
+    if from_level == to_level - 1:
+        return keras.layers.MaxPooling2D(3, strides=2, padding="same", name=f"{name}_down")(feature)
+    raise ValueError(f"BiFPN edge {name} skips levels {from_level} -> {to_level}")
+
+
+def _prepare_backbone_input(feature, width, name):
+    """1x1 conv + BN that brings a backbone map to the BiFPN width."""
+    feature = keras.layers.Conv2D(width, 1, padding="same", name=f"{name}_conv")(feature)
+    return _batch_norm(f"{name}_bn")(feature)
+
+
+def _initial_bifpn_inputs(backbone_features, width):
+    """P3..P7 inputs of the first BiFPN layer, as callables per (node, level) edge.
+
+    C3..C5 edges each get their own 1x1 conv + BN (EfficientDet resamples per edge, which is why
+    the original has two convolutions for C4 and for C5); P6 is a 1x1 conv + BN of C5 followed by
+    max pooling, P7 a max pooling of P6; both are shared by the nodes that read them.
+    """
+    c3, c4, c5 = backbone_features
+    p6 = _prepare_backbone_input(c5, width, "resample_p6")
+    p6 = keras.layers.MaxPooling2D(3, strides=2, padding="same", name="resample_p6_pool")(p6)
+    p7 = keras.layers.MaxPooling2D(3, strides=2, padding="same", name="resample_p7_pool")(p6)
+    backbone_by_level = {3: c3, 4: c4, 5: c5}
+
+    def get(node_index, level):
+        if level in backbone_by_level:
+            name = f"bifpn0_node{node_index}_input_p{level}"
+            return _prepare_backbone_input(backbone_by_level[level], width, name)
+        return {6: p6, 7: p7}[level]
+
+    return get
+
+
+def _bifpn_layer(get_input, width, layer_index, output_nodes):
+    nodes = []
+    for node_index, node in enumerate(BIFPN_NODES):
+        prefix = f"bifpn{layer_index}_node{node_index}"
+        fused_inputs = []
+        for edge_index, (kind, source) in enumerate(node.inputs):
+            if kind == "input":
+                feature, from_level = get_input(node_index, source), source
+            else:
+                feature, from_level = nodes[source], BIFPN_NODES[source].level
+            fused_inputs.append(_resample(feature, from_level, node.level, f"{prefix}_edge{edge_index}"))
+        fused = efficientpose_layers.wBiFPNAdd(name=f"{prefix}_add")(fused_inputs)
+        fused = keras.layers.Activation("silu", name=f"{prefix}_act")(fused)
+        fused = keras.layers.SeparableConv2D(width, 3, padding="same", name=f"{prefix}_conv")(fused)
+        nodes.append(_batch_norm(f"{prefix}_bn")(fused))
+    return [nodes[index] for index in output_nodes]
+
+
+def build_bifpn(backbone_features, width, depth, original_outputs=False):
+    """Stacks ``depth`` BiFPN layers on C3..C5 and returns P3..P7.
+
+    The original EfficientPose code returns, from every BiFPN layer, the *top-down* nodes for
+    P4, P5 and P6 (its own TODO asks whether that is a bug); the bottom-up nodes of P4..P6 then
+    only feed the P7 output. Here each layer returns its bottom-up outputs, as the EfficientDet
+    paper (Fig. 2d) and google/automl do, because that is the architecture the paper describes and
+    scales. ``original_outputs=True`` reproduces the original wiring, e.g. to port its weights.
+    The parameter count is the same either way: every node is built and used.
+
+    Args:
+        backbone_features (list[KerasTensor]): C3, C4, C5.
+        width (int): BiFPN channels W.
+        depth (int): number of BiFPN layers.
+        original_outputs (bool): return the top-down nodes like the original code.
+
+    Returns:
+        list[KerasTensor]: P3..P7, ``width`` channels each.
+    """
+    output_nodes = ORIGINAL_BIFPN_OUTPUT_NODES if original_outputs else BIFPN_OUTPUT_NODES
+    get_input = _initial_bifpn_inputs(backbone_features, width)
+    features = None
+    for layer_index in range(depth):
+        if layer_index > 0:
+            previous = features
+
+            def get_input(node_index, level, previous=previous):
+                return previous[level - FIRST_LEVEL]
+
+        features = _bifpn_layer(get_input, width, layer_index, output_nodes)
+    return features
+
+
+def _shared_conv_stack(features, convs, norm_factory, name):
+    """Applies shared convs to every level with one normalisation layer per (conv, level)."""
+    outputs = []
+    for level_index, feature in enumerate(features):
+        for conv_index, conv in enumerate(convs):
+            feature = conv(feature)
+            feature = norm_factory(f"{name}_{conv_index}_norm_p{level_index + FIRST_LEVEL}")(feature)
+            feature = keras.layers.Activation("silu", name=f"{name}_{conv_index}_act_p{level_index + FIRST_LEVEL}")(
+                feature
+            )
+        outputs.append(feature)
+    return outputs
+
+
+def _flatten_levels(level_outputs, values_per_anchor, name):
+    flat = [
+        keras.layers.Reshape((-1, values_per_anchor), name=f"{name}_reshape_p{index + FIRST_LEVEL}")(output)
+        for index, output in enumerate(level_outputs)
+    ]
+    return keras.layers.Concatenate(axis=1, name=name)(flat)
+
+
+def build_class_box_subnets(features, width, depth, num_classes, num_anchors):
+    """Class and box subnets: shared separable convs, BN per level, SiLU (EfficientDet Sec. 3.3).
+
+    Returns:
+        tuple[KerasTensor, KerasTensor]: classification (B, A, C) sigmoid, regression (B, A, 4).
+    """
+    prior_bias = -math.log((1.0 - CLASS_PRIOR_PROBABILITY) / CLASS_PRIOR_PROBABILITY)
+    class_convs = [_separable_conv(width, f"class_net_conv{i}") for i in range(depth)]
+    class_head = _separable_conv(num_anchors * num_classes, "class_net_predict", keras.initializers.Constant(prior_bias))
+    class_features = _shared_conv_stack(features, class_convs, _batch_norm, "class_net")
+    class_logits = _flatten_levels([class_head(f) for f in class_features], num_classes, "class_net_logits")
+    classification = keras.layers.Activation("sigmoid", name="classification")(class_logits)
+
+    box_convs = [_separable_conv(width, f"box_net_conv{i}") for i in range(depth)]
+    box_head = _separable_conv(num_anchors * 4, "box_net_predict")
+    box_features = _shared_conv_stack(features, box_convs, _batch_norm, "box_net")
+    regression = _flatten_levels([box_head(f) for f in box_features], 4, "regression")
+    return classification, regression
+
+
+def _group_norm_factory(groups):
+    def factory(name):
+        return keras.layers.GroupNormalization(groups=groups, epsilon=GN_EPSILON, name=name)
+
+    return factory
+
+
+def _iterative_subnet(features, initial, heads_spec, parameters, name):
+    """Initial prediction refined N_iter times with D_iter shared convs (paper eq. 1-3).
+
+    Args:
+        features (list[KerasTensor]): per-level outputs of the subnet's shared conv stack.
+        initial (list[list[KerasTensor]]): per level, the initial head outputs (one per head).
+        heads_spec (list[tuple[str, int]]): (name, channels) of each head.
+        parameters (PhiParameters): the scaled parameters.
+        name (str): layer-name prefix.
+
+    Returns:
+        list[list[KerasTensor]]: per level, the refined outputs, r = r_init + Σ Δr.
+    """
+    width = parameters.bifpn_width
+    convs = [_separable_conv(width, f"{name}_iter_conv{i}") for i in range(parameters.iteration_depth)]
+    heads = [_separable_conv(channels, f"{name}_iter_{head}") for head, channels in heads_spec]
+    group_norm = _group_norm_factory(parameters.num_groups_gn)
+    refined = []
+    for level_index, (feature, outputs) in enumerate(zip(features, initial)):
+        level = level_index + FIRST_LEVEL
+        for step in range(parameters.iteration_steps):
+            prefix = f"{name}_iter{step}"
+            hidden = keras.layers.Concatenate(axis=-1, name=f"{prefix}_concat_p{level}")([feature, *outputs])
+            for conv_index, conv in enumerate(convs):
+                hidden = conv(hidden)
+                hidden = group_norm(f"{prefix}_{conv_index}_norm_p{level}")(hidden)
+                hidden = keras.layers.Activation("silu", name=f"{prefix}_{conv_index}_act_p{level}")(hidden)
+            outputs = [
+                keras.layers.Add(name=f"{prefix}_{head_name}_add_p{level}")([output, head(hidden)])
+                for output, head, (head_name, _) in zip(outputs, heads, heads_spec)
+            ]
+        refined.append(outputs)
+    return refined
+
+
+def build_rotation_subnet(features, parameters, num_anchors, num_rotation_parameters):
+    """Rotation subnet: D_box separable convs + GroupNorm + SiLU, an initial axis-angle head and
+    the iterative refinement module. The heads predict r / π; ``ScaleRotation`` multiplies by π.
+
+    Returns:
+        KerasTensor: (B, A, R) axis-angle in radians.
+    """
+    width, depth = parameters.bifpn_width, parameters.subnet_depth
+    convs = [_separable_conv(width, f"rotation_net_conv{i}") for i in range(depth)]
+    channels = num_anchors * num_rotation_parameters
+    initial_head = _separable_conv(channels, "rotation_net_init_predict")
+    stacked = _shared_conv_stack(features, convs, _group_norm_factory(parameters.num_groups_gn), "rotation_net")
+    initial = [[initial_head(feature)] for feature in stacked]
+    refined = _iterative_subnet(stacked, initial, [("predict", channels)], parameters, "rotation_net")
+    raw = _flatten_levels([outputs[0] for outputs in refined], num_rotation_parameters, "rotation_raw")
+    return efficientpose_layers.ScaleRotation(math.pi, name="rotation")(raw)
+
+
+def build_translation_subnet(features, parameters, num_anchors):
+    """Translation subnet: the rotation subnet's topology with two heads, stride-normalised centre
+    offsets (2 per anchor) and t_z (1 per anchor), each refined iteratively.
+
+    Returns:
+        KerasTensor: (B, A, 3) raw (offset_x, offset_y, t_z).
+    """
+    width, depth = parameters.bifpn_width, parameters.subnet_depth
+    convs = [_separable_conv(width, f"translation_net_conv{i}") for i in range(depth)]
+    xy_head = _separable_conv(num_anchors * 2, "translation_net_init_xy")
+    z_head = _separable_conv(num_anchors, "translation_net_init_z")
+    stacked = _shared_conv_stack(features, convs, _group_norm_factory(parameters.num_groups_gn), "translation_net")
+    initial = [[xy_head(feature), z_head(feature)] for feature in stacked]
+    spec = [("xy", num_anchors * 2), ("z", num_anchors)]
+    refined = _iterative_subnet(stacked, initial, spec, parameters, "translation_net")
+    per_level = []
+    for level_index, (xy, z) in enumerate(refined):
+        level = level_index + FIRST_LEVEL
+        xy = keras.layers.Reshape((-1, 2), name=f"translation_xy_reshape_p{level}")(xy)
+        z = keras.layers.Reshape((-1, 1), name=f"translation_z_reshape_p{level}")(z)
+        per_level.append(keras.layers.Concatenate(axis=-1, name=f"translation_raw_p{level}")([xy, z]))
+    return keras.layers.Concatenate(axis=1, name="translation_raw")(per_level)
+
+
+def _resolve_parameters(phi, input_size):
+    if phi not in PHI_PARAMETERS:
+        raise ValueError(f"phi must be one of {sorted(PHI_PARAMETERS)}, got {phi!r}")
+    parameters = PHI_PARAMETERS[phi]
+    if input_size is not None:
+        if int(input_size) <= 0 or int(input_size) % MAX_STRIDE:
+            raise ValueError(f"input_size must be a positive multiple of {MAX_STRIDE}, got {input_size!r}")
+        parameters = parameters._replace(input_size=int(input_size))
+    return parameters
+
+
+def _freeze(training_model, backbone, freeze_bn, freeze_backbone):
+    if freeze_backbone:
+        backbone.trainable = False
+    if freeze_bn:
+        for layer in training_model.layers:
+            if isinstance(layer, keras.layers.BatchNormalization):
+                layer.trainable = False
+
+
+def build_EfficientPose(  # noqa: N802 (the original's public name)
+    phi,
+    num_classes,
+    num_anchors=9,
+    freeze_bn=False,
+    freeze_backbone=False,
+    score_threshold=0.5,
+    input_size=None,
+    pose_heads=True,
+    weights=None,
+    num_rotation_parameters=3,
+    original_bifpn_outputs=False,
+    pre_nms_top_k=efficientpose_layers.PRE_NMS_TOP_K,
+):
+    """Builds the EfficientPose training and prediction models.
+
+    ``freeze_bn`` freezes every BatchNormalization layer (``trainable = False``, so it also runs
+    in inference mode): the backbone's, the class/box subnets' and the BiFPN's. The original code
+    forgot the BiFPN's "op_after_combine" batch norms (3,072 weights at φ=0 stay trainable
+    there); here they are frozen too. GroupNormalization (rotation/translation) is never frozen.
+
+    Args:
+        phi (int): scaling coefficient 0..7 (``PHI_PARAMETERS``).
+        num_classes (int): number of object classes C.
+        num_anchors (int): anchors per location (9; must match ``anchors.py``).
+        freeze_bn (bool): freeze all BatchNormalization layers.
+        freeze_backbone (bool): freeze the EfficientNet backbone.
+        score_threshold (float): minimum score of a detection of the prediction model.
+        input_size (int | None): override of the φ table's input size (a multiple of 128).
+        pose_heads (bool): False builds the vanilla EfficientDet (no rotation/translation).
+        weights (str | None): None (random), ``"imagenet"`` (backbone, needs network), a keras
+            EfficientNet no-top ``.h5`` file (backbone), or a saved EfficientPose ``.keras`` /
+            ``.weights.h5`` file (whole network, see ``load_weights_by_name``).
+        num_rotation_parameters (int): 3 for axis-angle.
+        original_bifpn_outputs (bool): reproduce the original's BiFPN wiring (see build_bifpn).
+        pre_nms_top_k (int): candidates kept before NMS (``FilterDetections``).
+
+    Returns:
+        tuple[keras.Model, keras.Model]: the training model, inputs [image, camera_parameters],
+        outputs dict ``classification``, ``regression``, ``transformation``; and the prediction
+        model with outputs dict ``boxes``, ``scores``, ``labels`` (+ ``rotations``,
+        ``translations`` with pose heads), sharing the training model's weights.
+
+    Raises:
+        ValueError: unknown φ or a bad input size.
+        WeightsUnavailableError: requested weights cannot be loaded.
+    """
+    parameters = _resolve_parameters(phi, input_size)
+    if num_classes < 1:
+        raise ValueError(f"num_classes must be >= 1, got {num_classes!r}")
+    size = parameters.input_size
+    whole_model_weights = weights is not None and str(weights).endswith((".keras", ".weights.h5"))
+    backbone_weights = None if whole_model_weights else weights
+
+    # === Inputs ===
+    image = keras.Input((size, size, 3), name="image")
+    camera_parameters = keras.Input((6,), name="camera_parameters")
+
+    # === Feature network ===
+    backbone_features, backbone = build_backbone(image, parameters.backbone, backbone_weights)
+    features = build_bifpn(backbone_features, parameters.bifpn_width, parameters.bifpn_depth, original_bifpn_outputs)
+
+    # === Heads ===
+    classification, regression = build_class_box_subnets(
+        features, parameters.bifpn_width, parameters.subnet_depth, num_classes, num_anchors
+    )
+    training_outputs = {"classification": classification, "regression": regression}
+    detection_inputs = []
+    if pose_heads:
+        rotation = build_rotation_subnet(features, parameters, num_anchors, num_rotation_parameters)
+        translation_raw = build_translation_subnet(features, parameters, num_anchors)
+        center_tz = efficientpose_layers.RegressTranslation((size, size), name="translation_regression")(
+            translation_raw
+        )
+        translation = efficientpose_layers.CalculateTxTy(name="translation")([center_tz, camera_parameters])
+        training_outputs["transformation"] = keras.layers.Concatenate(axis=-1, name="transformation")(
+            [rotation, translation]
+        )
+        detection_inputs = [rotation, translation]
+
+    # === Models ===
+    training_model = keras.Model([image, camera_parameters], training_outputs, name="efficientpose")
+    boxes = efficientpose_layers.RegressBoxes((size, size), name="boxes")(regression)
+    boxes = efficientpose_layers.ClipBoxes(name="clipped_boxes")([image, boxes])
+    detections = efficientpose_layers.FilterDetections(
+        score_threshold=score_threshold, pre_nms_top_k=pre_nms_top_k, name="filtered_detections"
+    )([boxes, classification, *detection_inputs])
+    detections["boxes"] = efficientpose_layers.RescaleBoxes(name="original_boxes")(
+        [detections["boxes"], detections["labels"], camera_parameters]
+    )
+    prediction_model = keras.Model([image, camera_parameters], detections, name="efficientpose_prediction")
+
+    _freeze(training_model, backbone, freeze_bn, freeze_backbone)
+    if whole_model_weights:
+        load_weights_by_name(training_model, weights, skip_mismatch=True)
+    return training_model, prediction_model
+
+
+def load_weights_by_name(model, path, skip_mismatch=True):
+    """Loads weights into ``model``, for transfer between class counts.
+
+    - ``.keras`` archives are matched by layer name: every layer of ``model`` whose name exists in
+      the saved model with the same weight shapes gets its weights (works across class counts,
+      φ-independent layers, with or without pose heads).
+    - ``.weights.h5`` files (``model.save_weights``) carry no layer names; Keras matches them by
+      the model structure, so they transfer between models of the same φ and heads that differ
+      only in the class count; ``skip_mismatch`` skips the class head.
+    - legacy ``.h5`` files with layer names are matched by name by Keras.
+
+    Args:
+        model (keras.Model): the model to fill.
+        path (str | pathlib.Path): the weights file.
+        skip_mismatch (bool): skip layers whose shapes differ instead of raising.
+
+    Returns:
+        list[str]: names of the layers that were skipped (empty for ``.weights.h5``, where Keras
+        only warns).
+
+    Raises:
+        WeightsUnavailableError: the file does not exist or has an unknown suffix.
+        ValueError: a shape mismatch with ``skip_mismatch=False``.
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise WeightsUnavailableError(f"weights file not found: {path}")
+    name = path.name
+    if name.endswith(".weights.h5"):
+        model.load_weights(path, skip_mismatch=skip_mismatch)
+        return []
+    if name.endswith(".h5"):
+        model.load_weights(path, skip_mismatch=skip_mismatch, by_name=True)
+        return []
+    if not name.endswith(".keras"):
+        raise WeightsUnavailableError(f"{path}: expected a .keras, .weights.h5 or .h5 file")
+    donor = keras.saving.load_model(path, compile=False, safe_mode=True)
+    donor_layers = {layer.name: layer for layer in donor.layers}
+    skipped = []
+    for layer in model.layers:
+        if not layer.weights:
+            continue
+        source = donor_layers.get(layer.name)
+        source_weights = source.get_weights() if source is not None else None
+        shapes_match = source_weights is not None and [w.shape for w in source_weights] == [
+            tuple(w.shape) for w in layer.weights
+        ]
+        if shapes_match:
+            layer.set_weights(source_weights)
+            continue
+        if source is not None and not skip_mismatch:
+            raise ValueError(f"{path}: layer {layer.name!r} has weights of a different shape")
+        skipped.append(layer.name)
+    return skipped

@@ -1,0 +1,441 @@
+"""One ``predict(image, camera_parameters)`` interface over every runtime a model can run on.
+
+``inference.py``, ``benchmark.py`` and ``export.py`` (its parity check) all go through
+:func:`load_predictor`, so a model behaves the same whichever file it comes from:
+
+- ``.keras``: a full Keras model (``keras.saving.load_model``, ``safe_mode=True``);
+- ``.weights.h5`` / ``.h5``: weights only; the prediction model is rebuilt from ``phi`` and
+  ``num_classes`` with ``model.build_EfficientPose``;
+- a SavedModel directory: its ``serving_default`` signature (TensorFlow, no Keras);
+- ``.onnx``: ONNX Runtime (no TensorFlow);
+- ``.xml``: OpenVINO IR (no TensorFlow);
+- ``.tflite``: the TFLite interpreter (with the Flex delegate that ships with TensorFlow).
+
+Every predictor takes ``image`` (B, S, S, 3) float32 in [0, 255] and ``camera_parameters``
+(B, 6) float32, and returns a dict of NumPy arrays with the prediction model's output names.
+
+Example:
+    >>> predictor = load_predictor("model.onnx", threads=2)  # doctest: +SKIP
+    >>> outputs = predictor.predict(image[None], camera_parameters[None])  # doctest: +SKIP
+    >>> outputs["rotations"].shape  # doctest: +SKIP
+    (1, 100, 3)
+"""
+import json
+import os
+
+import numpy as np
+
+INPUT_NAMES = ("image", "camera_parameters")
+OUTPUT_NAMES = ("boxes", "scores", "labels", "rotations", "translations")
+BACKENDS = ("keras", "saved_model", "onnx", "openvino", "tflite")
+
+# OpenVINO picks bf16 on CPUs with AMX/AVX512-BF16 unless told otherwise; bf16 loses the 1e-3
+# pose parity with Keras, so f32 is the default and bf16 is opt-in.
+OPENVINO_DEFAULT_PRECISION = "f32"
+
+
+class ModelLoadError(ValueError):
+    """A weights file or exported model cannot be used; the message names the file."""
+
+
+def backend_for_path(path):
+    """The backend that reads ``path``, from its extension (a directory is a SavedModel).
+
+    Args:
+        path (str | os.PathLike): weights file or exported model.
+
+    Returns:
+        str: one of ``BACKENDS``.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        if not os.path.isfile(os.path.join(path, "saved_model.pb")):
+            raise ModelLoadError(f"{path}: a directory but not a SavedModel (no saved_model.pb)")
+        return "saved_model"
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"model not found: {path}")
+    lowered = path.lower()
+    for suffix, backend in ((".keras", "keras"), (".h5", "keras"), (".onnx", "onnx"), (".xml", "openvino"),
+                            (".tflite", "tflite")):
+        if lowered.endswith(suffix):
+            return backend
+    raise ModelLoadError(
+        f"{path}: unknown model format (expected .keras, .weights.h5, a SavedModel directory, .onnx, "
+        ".xml or .tflite)"
+    )
+
+
+def configure_tensorflow_threads(threads):
+    """Sets TensorFlow's intra- and inter-op thread pools; must run before TF executes any op.
+
+    Args:
+        threads (int | None): threads per pool; None keeps TensorFlow's default (all cores).
+    """
+    if not threads:
+        return
+    import tensorflow as tf
+
+    try:
+        tf.config.threading.set_intra_op_parallelism_threads(int(threads))
+        tf.config.threading.set_inter_op_parallelism_threads(int(threads))
+    except RuntimeError:
+        # TensorFlow was already initialised by an earlier call in this process; its pools stay.
+        pass
+
+
+def _as_inputs(image, camera_parameters):
+    image = np.ascontiguousarray(image, dtype=np.float32)
+    camera_parameters = np.ascontiguousarray(camera_parameters, dtype=np.float32)
+    if image.ndim != 4 or image.shape[-1] != 3:
+        raise ValueError(f"predict: image must be (B, S, S, 3), got {image.shape}")
+    if camera_parameters.shape != (image.shape[0], 6):
+        raise ValueError(f"predict: camera_parameters must be ({image.shape[0]}, 6), got {camera_parameters.shape}")
+    return image, camera_parameters
+
+
+def _normalise_outputs(outputs):
+    """Output dict with exactly ``OUTPUT_NAMES`` as NumPy arrays (labels int32)."""
+    result = {}
+    for name in OUTPUT_NAMES:
+        matches = [key for key in outputs if key == name or key.split(":")[0] == name]
+        if not matches:
+            raise ModelLoadError(f"model output '{name}' missing (outputs: {sorted(outputs)})")
+        result[name] = np.asarray(outputs[matches[0]])
+    result["labels"] = result["labels"].astype(np.int32)
+    return result
+
+
+class Predictor:
+    """Base class: ``predict`` plus the fixed square ``input_size`` the model was built for.
+
+    Attributes:
+        backend (str): one of ``BACKENDS``.
+        input_size (int): S of the (B, S, S, 3) image input.
+        path (str): where the model came from.
+    """
+
+    backend = None
+
+    def __init__(self, path, input_size):
+        self.path = os.fspath(path)
+        self.input_size = int(input_size)
+
+    def predict(self, image, camera_parameters):
+        """Runs the model.
+
+        Args:
+            image (np.ndarray): (B, S, S, 3) float32 in [0, 255], from ``preprocess_image``.
+            camera_parameters (np.ndarray): (B, 6) float32 from ``camera_parameters_vector``.
+
+        Returns:
+            dict[str, np.ndarray]: ``boxes`` (B, D, 4), ``scores`` (B, D), ``labels`` (B, D) int32,
+            ``rotations`` (B, D, 3), ``translations`` (B, D, 3).
+        """
+        image, camera_parameters = _as_inputs(image, camera_parameters)
+        return _normalise_outputs(self._run(image, camera_parameters))
+
+    def _run(self, image, camera_parameters):
+        raise NotImplementedError
+
+
+class KerasPredictor(Predictor):
+    """A Keras prediction model, called through one traced ``tf.function`` (no per-call retrace).
+
+    Args:
+        model (keras.Model): the prediction model of ``build_EfficientPose``.
+        path (str): where it came from, for messages.
+    """
+
+    backend = "keras"
+
+    def __init__(self, model, path="<in memory>"):
+        import tensorflow as tf
+
+        input_size = int(model.inputs[0].shape[1])
+        super().__init__(path, input_size)
+        self.model = model
+        signature = [
+            tf.TensorSpec((None, input_size, input_size, 3), tf.float32, name="image"),
+            tf.TensorSpec((None, 6), tf.float32, name="camera_parameters"),
+        ]
+        self._function = tf.function(self._call_model, input_signature=signature, reduce_retracing=True)
+
+    def _call_model(self, image, camera_parameters):
+        return call_prediction_model(self.model, image, camera_parameters)
+
+    def _run(self, image, camera_parameters):
+        outputs = self._function(image, camera_parameters)
+        return {name: value.numpy() for name, value in outputs.items()}
+
+
+def call_prediction_model(model, image, camera_parameters):
+    """Calls a Keras prediction model and names its outputs, whatever structure it returns.
+
+    Args:
+        model (keras.Model): prediction model with inputs ``image`` and ``camera_parameters``.
+        image (Tensor): (B, S, S, 3).
+        camera_parameters (Tensor): (B, 6).
+
+    Returns:
+        dict[str, Tensor]: keyed by ``OUTPUT_NAMES``.
+    """
+    input_names = [tensor.name.split(":")[0] for tensor in model.inputs]
+    by_name = {"image": image, "camera_parameters": camera_parameters}
+    ordered = [by_name[name] if name in by_name else (image, camera_parameters)[index]
+               for index, name in enumerate(input_names)]
+    outputs = model(ordered, training=False)
+    if isinstance(outputs, dict):
+        return {name: outputs[name] for name in OUTPUT_NAMES}
+    return dict(zip(OUTPUT_NAMES, outputs))
+
+
+class SavedModelPredictor(Predictor):
+    """The ``serving_default`` signature of a SavedModel, run by TensorFlow without Keras."""
+
+    backend = "saved_model"
+
+    def __init__(self, path):
+        import tensorflow as tf
+
+        self._tf = tf
+        loaded = tf.saved_model.load(os.fspath(path))
+        if "serving_default" not in loaded.signatures:
+            raise ModelLoadError(f"{path}: SavedModel has no 'serving_default' signature")
+        self._loaded = loaded  # the signature needs its owner alive
+        self._signature = loaded.signatures["serving_default"]
+        specs = self._signature.structured_input_signature[1]
+        missing = [name for name in INPUT_NAMES if name not in specs]
+        if missing:
+            raise ModelLoadError(f"{path}: serving signature lacks input(s) {missing} (has {sorted(specs)})")
+        super().__init__(path, specs["image"].shape[1])
+
+    def _run(self, image, camera_parameters):
+        outputs = self._signature(image=self._tf.constant(image), camera_parameters=self._tf.constant(camera_parameters))
+        return {name: value.numpy() for name, value in outputs.items()}
+
+
+class OnnxPredictor(Predictor):
+    """An ONNX file on ONNX Runtime's CPU provider (TensorFlow is not used).
+
+    Args:
+        path (str): the ``.onnx`` file.
+        threads (int | None): intra-op threads; None lets ONNX Runtime decide.
+    """
+
+    backend = "onnx"
+
+    def __init__(self, path, threads=None):
+        try:
+            import onnxruntime
+        except ImportError as error:
+            raise ModelLoadError(f"{path}: needs onnxruntime (pip install '.[deploy]')") from error
+        options = onnxruntime.SessionOptions()
+        if threads:
+            options.intra_op_num_threads = int(threads)
+            options.inter_op_num_threads = 1
+        self._session = onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
+        inputs = {node.name: node for node in self._session.get_inputs()}
+        missing = [name for name in INPUT_NAMES if name not in inputs]
+        if missing:
+            raise ModelLoadError(f"{path}: ONNX model lacks input(s) {missing} (has {sorted(inputs)})")
+        self._output_names = [node.name for node in self._session.get_outputs()]
+        self._batch = inputs["image"].shape[0] if isinstance(inputs["image"].shape[0], int) else None
+        super().__init__(path, inputs["image"].shape[1])
+
+    def _run(self, image, camera_parameters):
+        values = self._session.run(self._output_names, {"image": image, "camera_parameters": camera_parameters})
+        return dict(zip(self._output_names, values))
+
+
+class OpenVinoPredictor(Predictor):
+    """An OpenVINO IR (``.xml`` + ``.bin``) compiled for the CPU (TensorFlow is not used).
+
+    Args:
+        path (str): the ``.xml`` file.
+        threads (int | None): inference threads; None lets OpenVINO decide.
+        precision (str): ``f32`` (default, keeps parity) or ``bf16``.
+    """
+
+    backend = "openvino"
+
+    def __init__(self, path, threads=None, precision=OPENVINO_DEFAULT_PRECISION):
+        try:
+            import openvino
+        except ImportError as error:
+            raise ModelLoadError(f"{path}: needs openvino (pip install '.[deploy]')") from error
+        core = openvino.Core()
+        config = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY"}
+        if threads:
+            config["INFERENCE_NUM_THREADS"] = int(threads)
+        model = core.read_model(os.fspath(path))
+        self._compiled = core.compile_model(model, "CPU", config)
+        self._request = self._compiled.create_infer_request()
+        input_names = {port.get_any_name(): port for port in self._compiled.inputs}
+        missing = [name for name in INPUT_NAMES if name not in input_names]
+        if missing:
+            raise ModelLoadError(f"{path}: OpenVINO model lacks input(s) {missing} (has {sorted(input_names)})")
+        self._outputs = [(_port_name(port), port) for port in self._compiled.outputs]
+        super().__init__(path, input_names["image"].get_partial_shape()[1].get_length())
+
+    def _run(self, image, camera_parameters):
+        results = self._request.infer({"image": image, "camera_parameters": camera_parameters})
+        return {name: np.array(results[port]) for name, port in self._outputs}
+
+
+def _port_name(port):
+    """The output name we gave the tensor, among the aliases OpenVINO keeps for it."""
+    names = port.get_names()
+    for name in names:
+        if name.split(":")[0] in OUTPUT_NAMES:
+            return name.split(":")[0]
+    return port.get_any_name()
+
+
+class TFLitePredictor(Predictor):
+    """A ``.tflite`` file through its signature runner (NMS may need the Flex delegate).
+
+    Args:
+        path (str): the ``.tflite`` file.
+        threads (int | None): interpreter threads.
+    """
+
+    backend = "tflite"
+
+    def __init__(self, path, threads=None):
+        import tensorflow as tf
+
+        self._interpreter = tf.lite.Interpreter(model_path=os.fspath(path), num_threads=threads or None)
+        signatures = self._interpreter.get_signature_list()
+        if "serving_default" not in signatures:
+            raise ModelLoadError(f"{path}: TFLite model has no 'serving_default' signature (has {sorted(signatures)})")
+        self._runner = self._interpreter.get_signature_runner("serving_default")
+        details = self._runner.get_input_details()
+        missing = [name for name in INPUT_NAMES if name not in details]
+        if missing:
+            raise ModelLoadError(f"{path}: TFLite signature lacks input(s) {missing} (has {sorted(details)})")
+        self._batch = int(details["image"]["shape"][0])
+        super().__init__(path, details["image"]["shape"][1])
+
+    def _run(self, image, camera_parameters):
+        if image.shape[0] != self._batch:
+            self._interpreter.resize_tensor_input(self._runner.get_input_details()["image"]["index"], image.shape)
+            self._batch = image.shape[0]
+        return self._runner(image=image, camera_parameters=camera_parameters)
+
+
+def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_threshold=None):
+    """The Keras prediction model from a ``.keras`` file or a weights file.
+
+    Args:
+        path (str): ``.keras`` model (prediction or training model) or ``.weights.h5``.
+        phi (int | None): needed for weights files.
+        num_classes (int | None): needed for weights files.
+        input_size (int | None): input side for weights files (default: φ's resolution).
+        score_threshold (float | None): for weights files, the FilterDetections threshold.
+
+    Returns:
+        keras.Model: the prediction model.
+    """
+    import keras
+
+    import layers  # noqa: F401  (registers the custom layers for deserialisation)
+
+    path = os.fspath(path)
+    if path.lower().endswith(".keras"):
+        try:
+            loaded = keras.saving.load_model(path, safe_mode=True, compile=False)
+        except (ValueError, OSError, TypeError) as error:
+            raise ModelLoadError(f"{path}: cannot load Keras model ({error})") from error
+        return _prediction_model_of(loaded, path, phi, num_classes, score_threshold)
+    if phi is None or num_classes is None:
+        raise ModelLoadError(f"{path}: a weights file needs --phi and --num-classes (or a training_info.json beside it)")
+    import model as model_lib
+
+    kwargs = {} if score_threshold is None else {"score_threshold": score_threshold}
+    training_model, prediction_model = model_lib.build_EfficientPose(
+        int(phi), int(num_classes), input_size=input_size, **kwargs
+    )
+    try:
+        training_model.load_weights(path)
+    except ValueError:
+        prediction_model.load_weights(path)
+    return prediction_model
+
+
+def _prediction_model_of(loaded, path, phi, num_classes, score_threshold):
+    """A loaded model is either a prediction model or a training model (then rebuilt)."""
+    output_names = set(getattr(loaded, "output_names", []) or [])
+    if set(OUTPUT_NAMES) <= output_names or len(loaded.outputs) == len(OUTPUT_NAMES):
+        if score_threshold is not None:
+            set_score_threshold(loaded, score_threshold)
+        return loaded
+    raise ModelLoadError(
+        f"{path}: this is a training model (outputs {sorted(output_names)}); pass the prediction model "
+        "that train.py saves, or its .weights.h5 with --phi and --num-classes"
+    )
+
+
+def set_score_threshold(prediction_model, score_threshold):
+    """Changes the FilterDetections score threshold of a Keras prediction model in place.
+
+    The layer reads the attribute when traced, so predictors created afterwards use it.
+
+    Args:
+        prediction_model (keras.Model): model containing one ``FilterDetections`` layer.
+        score_threshold (float): new threshold.
+    """
+    from layers import FilterDetections
+
+    found = [layer for layer in prediction_model.layers if isinstance(layer, FilterDetections)]
+    if len(found) != 1:
+        raise ModelLoadError(f"expected one FilterDetections layer in the prediction model, found {len(found)}")
+    found[0].score_threshold = float(score_threshold)
+
+
+def read_training_info(weights_path):
+    """The JSON train.py writes beside its checkpoints, if there is one.
+
+    Args:
+        weights_path (str): the weights file or exported model.
+
+    Returns:
+        dict | None: the parsed JSON, or None when no such file is found.
+    """
+    from training_info import find_training_info
+
+    found = find_training_info(weights_path)
+    if found is None:
+        return None
+    with open(found, encoding="utf-8") as file:
+        return json.load(file)
+
+
+def load_predictor(path, backend=None, threads=None, phi=None, num_classes=None, input_size=None,
+                   score_threshold=None, openvino_precision=OPENVINO_DEFAULT_PRECISION):
+    """Opens any supported model file behind the common :class:`Predictor` interface.
+
+    Args:
+        path (str | os.PathLike): model file or SavedModel directory.
+        backend (str | None): force a backend; default from the file (``backend_for_path``).
+        threads (int | None): CPU threads for the runtime.
+        phi, num_classes, input_size, score_threshold: for Keras weights files (see
+            :func:`load_keras_model`); ``score_threshold`` also applies to ``.keras`` models.
+        openvino_precision (str): OpenVINO inference precision.
+
+    Returns:
+        Predictor: ready to ``predict``.
+    """
+    backend = backend or backend_for_path(path)
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose from {BACKENDS}")
+    if backend in ("keras", "saved_model", "tflite"):
+        configure_tensorflow_threads(threads)
+    if backend == "keras":
+        return KerasPredictor(load_keras_model(path, phi, num_classes, input_size, score_threshold), os.fspath(path))
+    if backend == "saved_model":
+        return SavedModelPredictor(path)
+    if backend == "onnx":
+        return OnnxPredictor(path, threads)
+    if backend == "openvino":
+        return OpenVinoPredictor(path, threads, openvino_precision)
+    return TFLitePredictor(path, threads)
