@@ -64,9 +64,9 @@ def serving_function(prediction_model, batch_size=None):
     def serve(image, camera_parameters):
         outputs = runtime.call_prediction_model(prediction_model, image, camera_parameters)
         # Named identities give the frozen graph (ONNX, OpenVINO) stable output tensor names.
-        return {name: tf.identity(outputs[name], name=name) for name in runtime.OUTPUT_NAMES}
+        return {name: tf.identity(value, name=name) for name, value in outputs.items()}
 
-    return tf.function(serve, input_signature=signature)
+    return tf.function(serve, input_signature=signature, autograph=False)
 
 
 def export_saved_model(prediction_model, output, batch_size=None):
@@ -102,11 +102,15 @@ def frozen_graph_def(prediction_model, batch_size=1):
     """
     from tensorflow.python.framework.convert_to_constants import convert_variables_to_constants_v2
 
+    import tensorflow as tf
+
     concrete = serving_function(prediction_model, batch_size).get_concrete_function()
-    frozen = convert_variables_to_constants_v2(concrete)
+    # Functional While ops stay as they are: lowered to Switch/Merge, tf2onnx sees a cyclic graph.
+    frozen = convert_variables_to_constants_v2(concrete, lower_control_flow=False)
     input_names = [tensor.name for tensor in frozen.inputs]
-    output_tensors = frozen.structured_outputs
-    output_names = {name: output_tensors[name].name for name in runtime.OUTPUT_NAMES}
+    # Graph outputs follow tf.nest's flattening of the output dict (sorted keys).
+    flat_keys = tf.nest.flatten({name: name for name in concrete.structured_outputs})
+    output_names = {name: tensor.name for name, tensor in zip(flat_keys, frozen.outputs)}
     return frozen.graph.as_graph_def(), input_names, output_names
 
 

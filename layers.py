@@ -289,11 +289,11 @@ class FilterDetections(keras.layers.Layer):
 
     Call args:
         inputs: [boxes (B, A, 4), classification (B, A, C), rotation (B, A, R),
-                 translation (B, A, 3)].
+                 translation (B, A, 3)]; the last two are left out for the vanilla EfficientDet.
 
     Returns:
-        dict with ``boxes`` (B, D, 4), ``scores`` (B, D), ``labels`` (B, D) int32,
-        ``rotations`` (B, D, R), ``translations`` (B, D, 3).
+        dict with ``boxes`` (B, D, 4), ``scores`` (B, D), ``labels`` (B, D) int32, and with pose
+        inputs ``rotations`` (B, D, R) and ``translations`` (B, D, 3).
     """
 
     def __init__(
@@ -311,7 +311,7 @@ class FilterDetections(keras.layers.Layer):
         self.pre_nms_top_k = int(pre_nms_top_k)
 
     def call(self, inputs):
-        boxes, classification, rotation, translation = inputs
+        boxes, classification, *pose = inputs
         num_classes = ops.shape(classification)[2]
         flat_scores = ops.reshape(classification, (ops.shape(classification)[0], -1))
         top_k = min(self.pre_nms_top_k, int(classification.shape[1] * classification.shape[2]))
@@ -342,13 +342,11 @@ class FilterDetections(keras.layers.Layer):
 
         scores = ops.where(valid, ops.take_along_axis(candidate_scores, selected, axis=1), PADDING_SCORE)
         labels = ops.where(valid, ops.take_along_axis(candidate_labels, selected, axis=1), PADDING_LABEL)
-        return {
-            "boxes": gather_anchor(boxes),
-            "scores": scores,
-            "labels": ops.cast(labels, "int32"),
-            "rotations": gather_anchor(rotation),
-            "translations": gather_anchor(translation),
-        }
+        detections = {"boxes": gather_anchor(boxes), "scores": scores, "labels": ops.cast(labels, "int32")}
+        if pose:
+            detections["rotations"] = gather_anchor(pose[0])
+            detections["translations"] = gather_anchor(pose[1])
+        return detections
 
     def get_config(self):
         return {

@@ -27,6 +27,7 @@ import numpy as np
 
 INPUT_NAMES = ("image", "camera_parameters")
 OUTPUT_NAMES = ("boxes", "scores", "labels", "rotations", "translations")
+DETECTION_OUTPUT_NAMES = ("boxes", "scores", "labels")
 BACKENDS = ("keras", "saved_model", "onnx", "openvino", "tflite")
 
 # OpenVINO picks bf16 on CPUs with AMX/AVX512-BF16 unless told otherwise; bf16 loses the 1e-3
@@ -94,13 +95,17 @@ def _as_inputs(image, camera_parameters):
 
 
 def _normalise_outputs(outputs):
-    """Output dict with exactly ``OUTPUT_NAMES`` as NumPy arrays (labels int32)."""
+    """Output dict keyed by ``OUTPUT_NAMES`` as NumPy arrays (labels int32).
+
+    ``rotations`` and ``translations`` may be absent (the vanilla EfficientDet has no pose heads).
+    """
     result = {}
     for name in OUTPUT_NAMES:
         matches = [key for key in outputs if key == name or key.split(":")[0] == name]
-        if not matches:
+        if matches:
+            result[name] = np.asarray(outputs[matches[0]])
+        elif name in DETECTION_OUTPUT_NAMES:
             raise ModelLoadError(f"model output '{name}' missing (outputs: {sorted(outputs)})")
-        result[name] = np.asarray(outputs[matches[0]])
     result["labels"] = result["labels"].astype(np.int32)
     return result
 
@@ -158,7 +163,7 @@ class KerasPredictor(Predictor):
             tf.TensorSpec((None, input_size, input_size, 3), tf.float32, name="image"),
             tf.TensorSpec((None, 6), tf.float32, name="camera_parameters"),
         ]
-        self._function = tf.function(self._call_model, input_signature=signature, reduce_retracing=True)
+        self._function = tf.function(self._call_model, input_signature=signature, autograph=False)
 
     def _call_model(self, image, camera_parameters):
         return call_prediction_model(self.model, image, camera_parameters)
@@ -184,9 +189,10 @@ def call_prediction_model(model, image, camera_parameters):
     ordered = [by_name[name] if name in by_name else (image, camera_parameters)[index]
                for index, name in enumerate(input_names)]
     outputs = model(ordered, training=False)
-    if isinstance(outputs, dict):
-        return {name: outputs[name] for name in OUTPUT_NAMES}
-    return dict(zip(OUTPUT_NAMES, outputs))
+    if not isinstance(outputs, dict):
+        outputs = dict(zip(OUTPUT_NAMES, outputs))
+    # The vanilla EfficientDet (pose_heads=False) has no rotations and translations.
+    return {name: outputs[name] for name in OUTPUT_NAMES if name in outputs}
 
 
 class SavedModelPredictor(Predictor):

@@ -402,7 +402,8 @@ def predict_image(prediction_model, image, camera_matrix, input_size, translatio
         camera = camera_parameters_vector(camera_matrix, image_scale)
     else:
         camera = camera_parameters_vector(camera_matrix, image_scale, translation_scale=translation_scale)
-    outputs = prediction_model([network_image[None], camera[None]], training=False)
+    # predict_on_batch traces the model once and reuses the graph; eager calls would be slow.
+    outputs = prediction_model.predict_on_batch([network_image[None], camera[None]])
     if isinstance(outputs, dict):
         names = ("boxes", "scores", "labels", "rotations", "translations")
         outputs = [outputs[name] for name in names]
@@ -466,14 +467,39 @@ def evaluate(prediction_model, reader, input_size, objects=None, translation_sca
     return evaluate_predictions(predictions, ground_truths, objects, **metric_options)
 
 
+GROUND_TRUTH_COLOR = (0, 255, 0)
+# Projected corners beyond this many pixels are an untrained network's nonsense; OpenCV would
+# overflow drawing them.
+MAX_DRAWN_COORDINATE = 1e5
+
+
 def _image_saver(reader, save_path):
-    """A per-image hook drawing ground-truth and predicted cuboids with ``visualization.py``."""
+    """A per-image hook drawing ground-truth (green) and predicted (class colour) cuboids."""
     import cv2
 
     import visualization
+    from geometry import cuboid_corners
+
+    corners = {label: cuboid_corners(reader.models_info[label]) for label in range(reader.num_classes())}
+
+    def draw(canvas, label, rotation, translation, K, color, text):
+        if not (np.all(np.isfinite(rotation)) and np.all(np.isfinite(translation))):
+            return
+        if np.max(np.abs(translation[:2])) > MAX_DRAWN_COORDINATE * max(translation[2], 1e-6) / K[0, 0]:
+            return
+        visualization.draw_pose(canvas, rotation, translation, K, corners[label], color, text)
 
     def save(index, image, prediction, truth):
-        canvas = visualization.draw_annotations_and_detections(reader, image, prediction, truth)
+        canvas = np.ascontiguousarray(image).copy()
+        K = truth["camera_matrix"]
+        for label, rotation, translation in zip(truth["labels"], truth["rotations"], truth["translations"]):
+            draw(canvas, int(label), rotation, translation, K, GROUND_TRUTH_COLOR, None)
+        detections = _valid_detections(prediction)
+        for label, score, rotation, translation in zip(
+            detections["labels"], detections["scores"], detections["rotations"], detections["translations"]
+        ):
+            text = f"{reader.class_names[int(label)]} {score:.2f}"
+            draw(canvas, int(label), rotation, translation, K, visualization.label_color(label), text)
         cv2.imwrite(os.path.join(save_path, f"{index:06d}.png"), cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
 
     return save

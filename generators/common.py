@@ -33,12 +33,24 @@ ROTATION_RANGE_DEGREES = (0.0, 360.0)
 SCALE_RANGE = (0.7, 1.3)
 # Dataset units per network depth unit: the network predicts metres, the datasets store mm.
 DEFAULT_TRANSLATION_SCALE = 1000.0
-# Tolerance on RᵀR − I for poses read from disk (stored with 8 decimals).
-POSE_ORTHONORMALITY_TOLERANCE = 1e-3
+# Tolerance on |RᵀR − I| for poses read from disk: real LM-O annotations deviate by up to 0.0094
+# (det up to 1.014), so they are accepted and projected onto the nearest rotation; a larger
+# deviation is a broken file.
+POSE_ORTHONORMALITY_TOLERANCE = 0.05
 TARGET_KEYS = ("classification", "regression", "transformation")
 
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
+
+# Linemod object names (Hinterstoisser et al. 2012), by object id.
+LINEMOD_OBJECT_NAMES = {
+    1: "ape", 2: "benchvise", 3: "bowl", 4: "camera", 5: "can", 6: "cat", 7: "cup", 8: "driller",
+    9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone",
+}
+# The objects the paper and the original implementation treat as symmetric (ADD-S).
+LINEMOD_SYMMETRIC_OBJECTS = (10, 11)
+# Optional catalog written by synthesize.py: {id: {"name", "symmetric", "mask_value"}}.
+OBJECT_CATALOG_FILE = "objects.json"
 
 class DatasetError(ValueError):
     """A dataset file exists but its content cannot be used; the message names file and field."""
@@ -71,6 +83,31 @@ def input_size_for_phi(phi):
     raise ValueError(f"model.PHI_PARAMETERS[{phi}] has no input size field: {parameters!r}")
 
 
+def resize_image(image, input_size):
+    """Resizes so that the longer side is ``input_size`` (cv2.INTER_LINEAR).
+
+    Args:
+        image (np.ndarray): (H, W, 3) image.
+        input_size (int): target length of the longer side.
+
+    Returns:
+        tuple[np.ndarray, float]: the resized image (same dtype) and the factor image_scale.
+    """
+    height, width = image.shape[:2]
+    image_scale = input_size / max(height, width)
+    resized_width = min(input_size, int(round(width * image_scale)))
+    resized_height = min(input_size, int(round(height * image_scale)))
+    resized = cv2.resize(image, (resized_width, resized_height), interpolation=cv2.INTER_LINEAR)
+    return resized, float(image_scale)
+
+
+def pad_image(image, input_size):
+    """Zero-pads right and bottom to (S, S, 3) float32."""
+    padded = np.zeros((input_size, input_size, 3), dtype=np.float32)
+    padded[: image.shape[0], : image.shape[1]] = image
+    return padded
+
+
 def preprocess_image(image, input_size):
     """Resizes the longer side to ``input_size`` and zero-pads right and bottom to a square.
 
@@ -83,14 +120,8 @@ def preprocess_image(image, input_size):
     Returns:
         tuple[np.ndarray, float]: (S, S, 3) float32 image and the resize factor image_scale.
     """
-    height, width = image.shape[:2]
-    image_scale = input_size / max(height, width)
-    resized_width = min(input_size, int(round(width * image_scale)))
-    resized_height = min(input_size, int(round(height * image_scale)))
-    resized = cv2.resize(image, (resized_width, resized_height), interpolation=cv2.INTER_LINEAR)
-    padded = np.zeros((input_size, input_size, 3), dtype=np.float32)
-    padded[:resized_height, :resized_width] = resized
-    return padded, float(image_scale)
+    resized, image_scale = resize_image(image, input_size)
+    return pad_image(resized, input_size), image_scale
 
 
 def camera_parameters_vector(camera_matrix, image_scale, translation_scale=DEFAULT_TRANSLATION_SCALE):
@@ -202,14 +233,16 @@ def parse_pose(entry, path, context, rotation_key="cam_R_m2c", translation_key="
     """
     rotation = numeric_field(entry, rotation_key, 9, path, context).reshape(3, 3)
     translation = numeric_field(entry, translation_key, 3, path, context)
-    try:
-        geometry.check_rotation_matrix(rotation, name=f"{path}: {context}: '{rotation_key}'",
-                                       atol=POSE_ORTHONORMALITY_TOLERANCE)
-    except geometry.InvalidRotationError as error:
-        raise DatasetError(str(error)) from None
+    gram_error = np.abs(rotation.T @ rotation - np.eye(3)).max()
+    if gram_error > POSE_ORTHONORMALITY_TOLERANCE or np.linalg.det(rotation) <= 0:
+        raise DatasetError(
+            f"{path}: {context}: '{rotation_key}' is not a rotation matrix "
+            f"(max |RᵀR − I| = {gram_error:.3g}, det = {np.linalg.det(rotation):.4g})"
+        )
     if translation[2] <= 0:
         raise DatasetError(f"{path}: {context}: '{translation_key}' has non-positive depth {translation[2]}")
-    return geometry.matrix_to_axis_angle(rotation), translation
+    left, _, right = np.linalg.svd(rotation)
+    return geometry.matrix_to_axis_angle(left @ right), translation
 
 
 def parse_camera_matrix(values, path, context):
@@ -218,6 +251,51 @@ def parse_camera_matrix(values, path, context):
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise DatasetError(f"{path}: {context}: 'cam_K' has non-positive focal length")
     return K
+
+
+def read_object_catalog(models_dir):
+    """The optional ``models/objects.json`` (names, symmetry, merged-mask values) or None.
+
+    Args:
+        models_dir (str): the dataset's models folder.
+
+    Returns:
+        dict[int, dict] | None: per object id, any of ``name``, ``symmetric``, ``mask_value``.
+    """
+    path = os.path.join(models_dir, OBJECT_CATALOG_FILE)
+    if not os.path.isfile(path):
+        return None
+    raw = read_json(path)
+    if not isinstance(raw, dict):
+        raise DatasetError(f"{path}: expected a mapping of object id -> entry")
+    catalog = {}
+    for key, entry in raw.items():
+        try:
+            object_id = int(key)
+        except ValueError:
+            raise DatasetError(f"{path}: object id {key!r} is not an integer") from None
+        if not isinstance(entry, dict):
+            raise DatasetError(f"{path}: object {key}: expected a mapping")
+        catalog[object_id] = entry
+    return catalog
+
+
+def catalog_names(catalog, object_ids, default_name):
+    """Class name per object id: the catalog's, else ``default_name(object_id)``."""
+    catalog = catalog or {}
+    return {i: str(catalog.get(i, {}).get("name", default_name(i))) for i in object_ids}
+
+
+def catalog_symmetric(catalog):
+    """Symmetric object ids listed in the catalog, or None without a catalog."""
+    if catalog is None:
+        return None
+    return {i for i, entry in catalog.items() if entry.get("symmetric", False)}
+
+
+def linemod_name(object_id):
+    """Linemod's name of an object id, ``obj_NN`` when unknown."""
+    return LINEMOD_OBJECT_NAMES.get(int(object_id), f"obj_{int(object_id):02d}")
 
 
 def boxes_from_mask(mask, mask_values):
@@ -452,7 +530,8 @@ class Generator(keras.utils.PyDataset):
 
         Returns:
             dict: ``image`` (S, S, 3) float32 network input, ``camera_parameters`` (6,),
-            ``targets`` (dict), ``raw_image`` (H, W, 3) uint8 after augmentation, ``mask``,
+            ``targets`` (dict), ``raw_image`` (H, W, 3) uint8 after the 6D augmentation (colour
+            augmentation is applied to the resized copy only), ``mask``,
             ``annotations`` (original-image pixels, after augmentation), ``camera_matrix``,
             ``image_scale``, ``augmentation`` (dict with ``angle`` and ``scale`` or None).
         """
@@ -472,9 +551,11 @@ class Generator(keras.utils.PyDataset):
         augmentation = None
         if six_dof:
             image, mask, annotations, augmentation = self._random_6dof(image, mask, annotations, camera_matrix, rng)
+        resized, image_scale = resize_image(image, self.input_size)
         if color:
-            image = self.color_augmenter(image, rng)
-        network_image, image_scale = preprocess_image(image, self.input_size)
+            # At network resolution (before padding): cheaper, and the zero padding stays zero.
+            resized = self.color_augmenter(resized, rng)
+        network_image = pad_image(resized, self.input_size)
         targets = self.compute_targets(annotations, camera_matrix, image_scale)
         return {
             "image": network_image,

@@ -1,0 +1,257 @@
+"""Evaluates a trained EfficientPose model on a dataset and prints the paper's tables.
+
+Usage::
+
+    python evaluate.py --weights W [--phi P] [--input-size S] [--output FILE.json] [--plot FILE.png]
+        linemod PATH --object-id N | occlusion PATH | bop PATH
+
+``--phi``, ``--input-size`` and ``--score-threshold`` default to the ``training_info.json`` that
+train.py writes beside its checkpoints, when there is one, and otherwise to φ=0 at its table size.
+The test split is evaluated without augmentation.
+
+Output: the per-object ADD(-S) row in the layout of the paper's Table 2 (Linemod) and Table 3
+(Occlusion), objects as columns and symmetric objects marked ``*``, then one row per object with
+every metric (ADD, ADD-S, 2D projection, 5 cm 5°, box AP, translation and rotation errors, mean point
+distances, detections). ``--output`` writes all of it, plus the per-instance distances, as JSON;
+``--plot`` saves the ADD(-S) accuracy against the threshold (fraction of the diameter) as a PNG.
+"""
+import argparse
+import json
+import math
+import os
+import sys
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+import numpy as np  # noqa: E402
+
+from eval import evaluator  # noqa: E402
+
+# Thresholds of the accuracy-versus-threshold plot, as fractions of the diameter.
+PLOT_THRESHOLDS = np.linspace(0.0, 0.5, 101)
+DEFAULT_SCORE_THRESHOLD = 0.5
+
+
+def build_parser():
+    """The argument parser (dataset subcommands from ``generators``)."""
+    import generators
+
+    parser = argparse.ArgumentParser(description="Evaluate an EfficientPose model and print the metrics table.")
+    parser.add_argument("--weights", required=True,
+                        help="weights written by train.py (.weights.h5) or a saved model (.keras)")
+    parser.add_argument("--phi", type=int, default=None, choices=range(8),
+                        help="scaling coefficient φ (default: from training_info.json, else 0)")
+    parser.add_argument("--input-size", type=int, default=None,
+                        help="network input size (default: from training_info.json, else the φ table's)")
+    parser.add_argument("--score-threshold", type=float, default=None,
+                        help="detection score threshold (default: from training_info.json, else 0.5)")
+    parser.add_argument("--split", choices=("test", "train"), default="test", help="split to evaluate (default: test)")
+    parser.add_argument("--output", default=None, help="write every number to this JSON file")
+    parser.add_argument("--plot", default=None, help="save the ADD(-S) accuracy-vs-threshold curve to this PNG")
+    parser.add_argument("--validation-image-save-path", default=None,
+                        help="save every image with ground-truth and predicted cuboids here")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    generators.add_dataset_subparsers(parser)
+    return parser
+
+
+def _training_info(weights):
+    path = os.path.join(os.path.dirname(os.path.abspath(weights)), "training_info.json")
+    if not os.path.isfile(path):
+        return {}
+    with open(path, encoding="utf-8") as file:
+        try:
+            return json.load(file)
+        except json.JSONDecodeError as error:
+            raise SystemExit(f"{path}: not valid JSON ({error})") from error
+
+
+def resolve_settings(args):
+    """φ, input size and score threshold: the command line, else training_info.json, else defaults."""
+    info = _training_info(args.weights)
+    phi = args.phi if args.phi is not None else int(info.get("phi", 0))
+    input_size = args.input_size if args.input_size is not None else info.get("input_size")
+    if input_size is None:
+        import model as model_lib
+
+        input_size = model_lib.PHI_PARAMETERS[phi].input_size
+    threshold = args.score_threshold
+    if threshold is None:
+        threshold = float(info.get("score_threshold", DEFAULT_SCORE_THRESHOLD))
+    return phi, int(input_size), threshold
+
+
+def load_prediction_model(weights, phi, num_classes, input_size, score_threshold):
+    """Builds the prediction model and loads ``weights`` into it by name (see model.load_weights_by_name)."""
+    import model as model_lib
+
+    if not os.path.isfile(weights):
+        raise SystemExit(f"--weights {weights}: file not found")
+    try:
+        _, prediction_model = model_lib.build_EfficientPose(
+            phi, num_classes=num_classes, score_threshold=score_threshold, input_size=input_size, weights=weights
+        )
+    except (model_lib.WeightsUnavailableError, ValueError) as error:
+        raise SystemExit(f"--weights {weights}: {error}") from error
+    return prediction_model
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _percent(value):
+    return "   -  " if value is None or not math.isfinite(value) else f"{100.0 * value:6.2f}"
+
+
+def _mean_std(mean, std):
+    if not math.isfinite(mean):
+        return "      -      "
+    return f"{mean:6.1f} ± {std:5.1f}"
+
+
+def _object_label(info):
+    name = info.name + ("*" if info.symmetric else "")
+    return name if info.object_id is None else f"{info.object_id:02d} {name}"
+
+
+def paper_table(results, objects):
+    """ADD(-S) in % with objects as columns, as the paper's Table 2 / Table 3 (symmetric: ``*``)."""
+    labels = [label for label, summary in results["per_object"].items() if summary[evaluator.NUM_INSTANCES_KEY]]
+    names = [objects[label].name + ("*" if objects[label].symmetric else "") for label in labels] + ["Average"]
+    values = [results["per_object"][label][evaluator.MIXED_ADD_KEY] for label in labels]
+    values.append(results["average"][evaluator.MIXED_ADD_KEY])
+    widths = [max(len(name), 6) for name in names]
+    header = "Method        | " + " | ".join(name.rjust(width) for name, width in zip(names, widths))
+    row = "ADD(-S) [%]   | " + " | ".join(_percent(value).strip().rjust(width) for value, width in zip(values, widths))
+    return "\n".join([header, "-" * len(header), row])
+
+
+def metrics_table(results, objects):
+    """One row per object with every metric, then the average."""
+    header = (
+        f"{'Object':<18} {'ADD(-S)':>7} {'ADD':>7} {'ADD-S':>7} {'2D-5px':>7} {'5cm5°':>7} {'AP':>7} "
+        f"{'t error [mm]':>15} {'R error [°]':>15} {'ADD(-S) dist [mm]':>17} {'detected':>9}"
+    )
+    lines = [header, "-" * len(header)]
+    rows = [(_object_label(objects[label]), summary) for label, summary in results["per_object"].items()
+            if summary[evaluator.NUM_INSTANCES_KEY]]
+    average = dict(results["average"], AP=results["average"][evaluator.MEAN_AP_KEY])
+    for name, summary in rows + [("Average", average)]:
+        lines.append(
+            f"{name:<18} {_percent(summary[evaluator.MIXED_ADD_KEY]):>7} {_percent(summary[evaluator.ADD_KEY]):>7} "
+            f"{_percent(summary[evaluator.ADDS_KEY]):>7} {_percent(summary[evaluator.PROJ2D_KEY]):>7} "
+            f"{_percent(summary[evaluator.CM_DEGREE_KEY]):>7} {_percent(summary[evaluator.AP_KEY]):>7} "
+            f"{_mean_std(summary[evaluator.TRANSLATION_MEAN_KEY], summary[evaluator.TRANSLATION_STD_KEY]):>15} "
+            f"{_mean_std(summary[evaluator.ROTATION_MEAN_KEY], summary[evaluator.ROTATION_STD_KEY]):>15} "
+            f"{_mean_std(summary[evaluator.MIXED_DISTANCE_MEAN_KEY], summary[evaluator.MIXED_DISTANCE_STD_KEY]):>17} "
+            f"{summary[evaluator.NUM_DETECTED_KEY]:>4}/{summary[evaluator.NUM_INSTANCES_KEY]:<4}"
+        )
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _finite(value):
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def results_to_json(results, objects, settings):
+    """Every number of an evaluation as JSON-ready data (NaN and inf as null)."""
+    per_object = {}
+    for label, summary in results["per_object"].items():
+        info = objects[label]
+        distances = results["distances"][label]
+        per_object[info.name] = {
+            "label": int(label),
+            "object_id": info.object_id,
+            "symmetric": bool(info.symmetric),
+            "diameter": float(info.diameter),
+            "metrics": {key: _finite(value) for key, value in summary.items()},
+            "per_instance_distances": {key: [_finite(float(v)) for v in distances[key]] for key in ("add", "adds")},
+        }
+    return {
+        "settings": settings,
+        "average": {key: _finite(value) for key, value in results["average"].items()},
+        "per_object": per_object,
+    }
+
+
+def save_plot(results, objects, path, thresholds=PLOT_THRESHOLDS):
+    """ADD(-S) accuracy against the threshold (fraction of the diameter), one curve per object."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(7, 4.5))
+    curves = []
+    for label, distances in results["distances"].items():
+        if len(distances["mixed"]) == 0:
+            continue
+        curve = evaluator.accuracy_curve(distances["mixed"], distances["diameter"], thresholds)
+        curves.append(curve)
+        axes.plot(thresholds, 100.0 * curve, label=_object_label(objects[label]))
+    if curves:
+        axes.plot(thresholds, 100.0 * np.mean(curves, axis=0), "k--", label="Average")
+    axes.axvline(0.1, color="grey", linewidth=0.8)
+    axes.set_xlabel("threshold (fraction of the object diameter)")
+    axes.set_ylabel("ADD(-S) accuracy [%]")
+    axes.set_ylim(0, 100)
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main(argv=None):
+    """Evaluates and prints; returns the results dict of :func:`eval.evaluator.evaluate_predictions`.
+
+    Args:
+        argv (list[str] | None): command line (default: ``sys.argv[1:]``).
+    """
+    import generators
+
+    args = build_parser().parse_args(argv)
+    phi, input_size, score_threshold = resolve_settings(args)
+    reader = generators.create_generator(
+        args, train=args.split == "train", phi=phi, input_size=input_size,
+        six_dof_augmentation=False, color_augmentation=False, shuffle=False,
+    )  # fmt: skip
+    prediction_model = load_prediction_model(args.weights, phi, reader.num_classes(), input_size, score_threshold)
+    objects = evaluator.object_infos_from_reader(reader)
+    results = evaluator.evaluate(
+        prediction_model, reader, input_size, objects=objects, translation_scale=reader.translation_scale,
+        progress=not args.no_progress, save_path=args.validation_image_save_path,
+    )  # fmt: skip
+    print(f"\n{args.dataset_type} {args.split} split, {reader.size()} images, φ={phi}, input {input_size}, "
+          f"weights {args.weights}\n")
+    print(paper_table(results, objects))
+    print()
+    print(metrics_table(results, objects))
+    settings = {
+        "weights": os.path.abspath(args.weights), "phi": phi, "input_size": input_size,
+        "score_threshold": score_threshold, "dataset_type": args.dataset_type, "split": args.split,
+        "num_images": reader.size(),
+    }  # fmt: skip
+    if args.output:
+        with open(args.output, "w", encoding="utf-8") as file:
+            json.dump(results_to_json(results, objects, settings), file, indent=2)
+        print(f"\nmetrics written to {args.output}")
+    if args.plot:
+        save_plot(results, objects, args.plot)
+        print(f"accuracy curve written to {args.plot}")
+    return results
+
+
+if __name__ == "__main__":
+    main()
+    sys.exit(0)

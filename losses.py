@@ -1,0 +1,239 @@
+"""EfficientPose training losses: focal, smooth L1 and the ADD / ADD-S transformation loss.
+
+Each loss takes the target tensor of the output with the same name (docs/CONVENTIONS.md): the
+last column of every target is the anchor state (1 positive, 0 negative, -1 ignore). All losses
+are registered ``keras.losses.Loss`` subclasses, so compiled models save and load in safe mode.
+
+Example:
+    >>> import numpy as np
+    >>> losses, loss_weights = efficientpose_losses(np.zeros((1, 8, 3)))
+    >>> sorted(losses), loss_weights["transformation"]
+    (['classification', 'regression', 'transformation'], 0.02)
+"""
+import keras
+import numpy as np
+import tensorflow as tf
+from keras import ops
+
+from anchors import CLASS_COLUMN, ROTATION_COLUMNS, STATE_COLUMN, SYMMETRIC_COLUMN, TRANSLATION_COLUMNS
+from geometry import axis_angle_to_matrix_ops
+
+PACKAGE = "EfficientPose"
+
+# Focal loss (Lin et al. 2017, eq. 5) with EfficientPose's α and γ.
+FOCAL_ALPHA = 0.25
+FOCAL_GAMMA = 1.5
+# Smooth L1 (Girshick 2015) with keras-retinanet's σ: quadratic below |x| < 1/σ².
+SMOOTH_L1_SIGMA = 3.0
+# Loss weights of paper eq. 12: L = L_class + L_bbox + λ_rep · L_trans, λ_rep = 0.02.
+LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
+STATE_POSITIVE = 1.0
+STATE_IGNORE = -1.0
+PROBABILITY_EPSILON = 1e-7
+
+
+def _num_positive(state):
+    """Number of positive anchors, at least 1 so that empty batches give 0 instead of NaN."""
+    return ops.maximum(ops.sum(ops.cast(ops.equal(state, STATE_POSITIVE), "float32")), 1.0)
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class FocalLoss(keras.losses.Loss):
+    """Focal loss summed over non-ignored anchors, divided by the number of positive anchors.
+
+    Args:
+        alpha (float): weight of the positive class (0.25).
+        gamma (float): focusing exponent (1.5).
+        name (str): loss name.
+        **kwargs: ``keras.losses.Loss`` arguments.
+
+    Call args:
+        y_true: (B, A, C + 1) one-hot classes and the anchor state.
+        y_pred: (B, A, C) sigmoid scores.
+    """
+
+    def __init__(self, alpha=FOCAL_ALPHA, gamma=FOCAL_GAMMA, name="focal", **kwargs):
+        super().__init__(name=name, **kwargs)
+        self.alpha = float(alpha)
+        self.gamma = float(gamma)
+
+    def call(self, y_true, y_pred):
+        labels, state = y_true[..., :-1], y_true[..., -1]
+        probability = ops.clip(y_pred, PROBABILITY_EPSILON, 1.0 - PROBABILITY_EPSILON)
+        is_object = ops.equal(labels, 1.0)
+        alpha_factor = ops.where(is_object, self.alpha, 1.0 - self.alpha)
+        focal_weight = alpha_factor * ops.where(is_object, 1.0 - probability, probability) ** self.gamma
+        cross_entropy = -(labels * ops.log(probability) + (1.0 - labels) * ops.log(1.0 - probability))
+        not_ignored = ops.cast(ops.not_equal(state, STATE_IGNORE), y_pred.dtype)[..., None]
+        return ops.sum(focal_weight * cross_entropy * not_ignored) / _num_positive(state)
+
+    def get_config(self):
+        return {**super().get_config(), "alpha": self.alpha, "gamma": self.gamma}
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class SmoothL1Loss(keras.losses.Loss):
+    """Smooth L1 over the box deltas of positive anchors, divided by their number.
+
+    Args:
+        sigma (float): 3.0; the loss is quadratic for |x| < 1 / σ².
+        name (str): loss name.
+        **kwargs: ``keras.losses.Loss`` arguments.
+
+    Call args:
+        y_true: (B, A, 4 + 1) box deltas and the anchor state.
+        y_pred: (B, A, 4) predicted deltas.
+    """
+
+    def __init__(self, sigma=SMOOTH_L1_SIGMA, name="smooth_l1", **kwargs):
+        super().__init__(name=name, **kwargs)
+        self.sigma = float(sigma)
+
+    def call(self, y_true, y_pred):
+        targets, state = y_true[..., :-1], y_true[..., -1]
+        sigma_squared = self.sigma**2
+        difference = ops.abs(y_pred - targets)
+        per_value = ops.where(
+            difference < 1.0 / sigma_squared,
+            0.5 * sigma_squared * difference**2,
+            difference - 0.5 / sigma_squared,
+        )
+        positive = ops.cast(ops.equal(state, STATE_POSITIVE), y_pred.dtype)[..., None]
+        return ops.sum(per_value * positive) / _num_positive(state)
+
+    def get_config(self):
+        return {**super().get_config(), "sigma": self.sigma}
+
+
+def _safe_norm(vectors):
+    """Euclidean norm over the last axis with a zero (not NaN) gradient at the zero vector."""
+    squared = ops.sum(vectors * vectors, axis=-1)
+    nonzero = squared > 0.0
+    return ops.where(nonzero, ops.sqrt(ops.where(nonzero, squared, 1.0)), 0.0)
+
+
+def _nearest_point_indices(estimated_points, target_points):
+    """For every estimated point, the index of the closest target point (ADD-S matching).
+
+    One (M, M) distance matrix per anchor via ``tf.map_fn`` keeps memory at O(M²) instead of
+    O(P·M²). The indices carry no gradient; the distance to the matched point does.
+    """
+    num_points = estimated_points.shape[1]
+
+    def nearest(pair):
+        estimated, target = pair
+        squared = (
+            ops.sum(estimated**2, axis=-1)[:, None]
+            - 2.0 * ops.matmul(estimated, ops.transpose(target))
+            + ops.sum(target**2, axis=-1)[None, :]
+        )
+        return ops.cast(ops.argmin(squared, axis=-1), "int32")
+
+    return tf.map_fn(
+        nearest,
+        (tf.stop_gradient(estimated_points), tf.stop_gradient(target_points)),
+        fn_output_signature=tf.TensorSpec((num_points,), tf.int32),
+    )
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class TransformationLoss(keras.losses.Loss):
+    """Mean point distance of the class's model points under the estimated and target poses.
+
+    ADD (paper eq. 9): mean over the M points of |(R̂ p + t̂) − (R p + t)|.
+    ADD-S (eq. 10), for anchors flagged symmetric: each transformed point is matched to the
+    closest target point instead. Both are in the dataset unit and averaged over the positive
+    anchors; negative and ignored anchors are gathered away first, so nothing of size A·M is
+    built, and with no positives the loss is 0.
+
+    Args:
+        model_points (np.ndarray | list): (C, M, 3) model points per class, dataset unit.
+        name (str): loss name.
+        **kwargs: ``keras.losses.Loss`` arguments.
+
+    Call args:
+        y_true: (B, A, 11) transformation target (columns as in ``anchors.py``).
+        y_pred: (B, A, 6) axis-angle (radians) then translation (dataset unit).
+    """
+
+    def __init__(self, model_points, name="transformation", **kwargs):
+        super().__init__(name=name, **kwargs)
+        points = np.asarray(model_points, dtype=np.float32)
+        if points.ndim != 3 or points.shape[-1] != 3:
+            raise ValueError(f"TransformationLoss: model_points must be (C, M, 3), got {points.shape}")
+        self.model_points = points
+
+    def call(self, y_true, y_pred):
+        targets = ops.reshape(y_true, (-1, ops.shape(y_true)[-1]))
+        estimates = ops.reshape(y_pred, (-1, ops.shape(y_pred)[-1]))
+        # Dynamic-size gathers: keras.ops has no boolean mask, so tf.where supplies the indices.
+        positive = tf.where(ops.equal(targets[:, STATE_COLUMN], STATE_POSITIVE))[:, 0]
+        targets = ops.take(targets, positive, axis=0)
+        estimates = ops.take(estimates, positive, axis=0)
+
+        classes = ops.cast(targets[:, CLASS_COLUMN], "int32")
+        points = ops.take(ops.convert_to_tensor(self.model_points, dtype=y_pred.dtype), classes, axis=0)
+        estimated = self._transform(points, estimates[:, 0:3], estimates[:, 3:6])
+        target = self._transform(points, targets[:, ROTATION_COLUMNS], targets[:, TRANSLATION_COLUMNS])
+
+        symmetric = tf.where(ops.equal(targets[:, SYMMETRIC_COLUMN], 1.0))[:, 0]
+        symmetric_target = ops.take(target, symmetric, axis=0)
+        nearest = _nearest_point_indices(ops.take(estimated, symmetric, axis=0), symmetric_target)
+        matched = tf.gather(symmetric_target, nearest, batch_dims=1)
+        target = tf.tensor_scatter_nd_update(target, symmetric[:, None], matched)
+
+        per_anchor = ops.mean(_safe_norm(estimated - target), axis=-1)
+        num_positive = ops.maximum(ops.cast(ops.shape(per_anchor)[0], y_pred.dtype), 1.0)
+        return ops.sum(per_anchor) / num_positive
+
+    @staticmethod
+    def _transform(points, rotation_vectors, translations):
+        rotations = axis_angle_to_matrix_ops(rotation_vectors)
+        return ops.einsum("pij,pmj->pmi", rotations, points) + translations[:, None, :]
+
+    def get_config(self):
+        return {**super().get_config(), "model_points": self.model_points.tolist()}
+
+
+def focal(alpha=FOCAL_ALPHA, gamma=FOCAL_GAMMA):
+    """Focal classification loss (α 0.25, γ 1.5), normalised by the positive anchors."""
+    return FocalLoss(alpha=alpha, gamma=gamma)
+
+
+def smooth_l1(sigma=SMOOTH_L1_SIGMA):
+    """Smooth L1 box-regression loss (σ 3) over the positive anchors."""
+    return SmoothL1Loss(sigma=sigma)
+
+
+def transformation_loss(model_points):
+    """ADD / ADD-S transformation loss for (C, M, 3) model points."""
+    return TransformationLoss(model_points)
+
+
+def efficientpose_losses(model_points=None, alpha=FOCAL_ALPHA, gamma=FOCAL_GAMMA, sigma=SMOOTH_L1_SIGMA,
+                         loss_weights=None):
+    """Losses and weights to ``compile`` a training model with.
+
+    Args:
+        model_points (np.ndarray | None): (C, M, 3) model points; None for the vanilla
+            EfficientDet (no transformation loss).
+        alpha (float): focal α.
+        gamma (float): focal γ.
+        sigma (float): smooth-L1 σ.
+        loss_weights (dict | None): overrides of ``LOSS_WEIGHTS`` (paper eq. 12).
+
+    Returns:
+        tuple[dict, dict]: ``loss`` and ``loss_weights`` keyed by the training model's outputs.
+
+    Example:
+        >>> losses, weights = efficientpose_losses(model_points)  # doctest: +SKIP
+        >>> training_model.compile(optimizer="adam", loss=losses, loss_weights=weights)  # doctest: +SKIP
+    """
+    losses = {"classification": focal(alpha, gamma), "regression": smooth_l1(sigma)}
+    if model_points is not None:
+        losses["transformation"] = transformation_loss(model_points)
+    weights = {**LOSS_WEIGHTS, **(loss_weights or {})}
+    unknown = set(weights) - set(LOSS_WEIGHTS)
+    if unknown:
+        raise ValueError(f"efficientpose_losses: unknown loss_weights keys {sorted(unknown)}")
+    return losses, {key: float(weights[key]) for key in losses}

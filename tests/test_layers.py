@@ -1,0 +1,184 @@
+"""Custom layers against independent NumPy references (issue 4)."""
+import numpy as np
+import pytest
+
+import layers
+from anchors import anchors_for_shape
+from tests.layer_testing import run_layer_test
+
+INPUT_SIZE = (128, 128)
+
+
+@pytest.fixture(scope="module")
+def tiny_anchors():
+    return anchors_for_shape(INPUT_SIZE)
+
+
+def test_wbifpn_add_fast_normalised_fusion(tmp_path):
+    rng = np.random.default_rng(0)
+    inputs = [rng.normal(size=(2, 4, 4, 3)).astype("float32") for _ in range(3)]
+    run_layer_test(layers.wBiFPNAdd, {"epsilon": 1e-3}, inputs, tmp_path, expected_output_shape=(2, 4, 4, 3))
+
+    layer = layers.wBiFPNAdd(epsilon=1e-4)
+    layer(inputs)
+    np.testing.assert_allclose(layer.get_weights()[0], [1 / 3] * 3, rtol=1e-6)
+    layer.set_weights([np.array([2.0, -1.0, 0.5], "float32")])
+    # ReLU drops the negative weight: (2 a + 0.5 c) / (2.5 + ε)
+    expected = (2.0 * inputs[0] + 0.5 * inputs[2]) / (2.5 + 1e-4)
+    np.testing.assert_allclose(np.asarray(layer(inputs)), expected, rtol=1e-5, atol=1e-6)
+
+
+def test_regress_boxes_matches_numpy(tmp_path, tiny_anchors):
+    anchors, _ = tiny_anchors
+    deltas = np.random.default_rng(1).normal(size=(2, len(anchors), 4)).astype("float32")
+    kwargs = {"input_size": [128, 128], "mean": 0.05, "std": 0.1}
+    output = run_layer_test(layers.RegressBoxes, kwargs, deltas, tmp_path)
+    a = anchors.astype(np.float64)
+    width, height = a[:, 2] - a[:, 0], a[:, 3] - a[:, 1]
+    d = deltas.astype(np.float64) * 0.1 + 0.05
+    expected = np.stack(
+        [a[:, 0] + d[..., 0] * width, a[:, 1] + d[..., 1] * height, a[:, 2] + d[..., 2] * width, a[:, 3] + d[..., 3] * height],
+        axis=-1,
+    )
+    np.testing.assert_allclose(output, expected, rtol=1e-5, atol=1e-3)
+
+
+def test_regress_boxes_inverts_anchor_encoding(tiny_anchors):
+    """Zero deltas give back the anchors themselves (ties the layer to anchors.py's layout)."""
+    anchors, _ = tiny_anchors
+    output = np.asarray(layers.RegressBoxes(INPUT_SIZE)(np.zeros((1, len(anchors), 4), "float32")))
+    np.testing.assert_allclose(output[0], anchors, atol=1e-4)
+
+
+def test_clip_boxes(tmp_path):
+    image = np.zeros((2, 40, 60, 3), "float32")
+    boxes = np.random.default_rng(2).uniform(-50, 120, (2, 7, 4)).astype("float32")
+    output = run_layer_test(layers.ClipBoxes, {}, [image, boxes], tmp_path, expected_output_shape=(2, 7, 4))
+    upper = np.array([59.0, 39.0, 59.0, 39.0])
+    np.testing.assert_allclose(output, np.clip(boxes, 0.0, upper), rtol=0, atol=0)
+
+
+def test_regress_translation_matches_numpy(tmp_path, tiny_anchors):
+    _, translation_anchors = tiny_anchors
+    raw = np.random.default_rng(3).normal(size=(2, len(translation_anchors), 3)).astype("float32")
+    output = run_layer_test(layers.RegressTranslation, {"input_size": [128, 128]}, raw, tmp_path)
+    t = translation_anchors.astype(np.float64)
+    expected_x = t[:, 0] + raw[..., 0] * t[:, 2]
+    expected_y = t[:, 1] + raw[..., 1] * t[:, 2]
+    expected = np.stack([expected_x, expected_y, raw[..., 2]], axis=-1)
+    np.testing.assert_allclose(output, expected, rtol=1e-4, atol=1e-4)
+
+
+def test_calculate_txty_matches_numpy(tmp_path):
+    rng = np.random.default_rng(4)
+    center_tz = np.concatenate(
+        [rng.uniform(0, 512, (3, 50, 2)), rng.uniform(0.2, 2.0, (3, 50, 1))], axis=-1
+    ).astype("float32")
+    camera = np.stack(
+        [
+            rng.uniform(400, 700, 3),  # fx
+            rng.uniform(400, 700, 3),  # fy
+            rng.uniform(200, 400, 3),  # px
+            rng.uniform(150, 300, 3),  # py
+            np.array([1000.0, 1.0, 10.0]),  # translation_scale
+            rng.uniform(0.5, 1.5, 3),  # image_scale
+        ],
+        axis=-1,
+    ).astype("float32")
+    output = run_layer_test(layers.CalculateTxTy, {}, [center_tz, camera], tmp_path, expected_output_shape=(3, 50, 3))
+    expected = np.zeros((3, 50, 3))
+    for b in range(3):
+        fx, fy, px, py, translation_scale, image_scale = camera[b].astype(np.float64)
+        tz = center_tz[b, :, 2] * translation_scale
+        expected[b, :, 0] = (center_tz[b, :, 0] / image_scale - px) * tz / fx
+        expected[b, :, 1] = (center_tz[b, :, 1] / image_scale - py) * tz / fy
+        expected[b, :, 2] = tz
+    relative = np.abs(output - expected) / np.maximum(np.abs(expected), 1e-3)
+    assert relative.max() < 1e-4
+
+
+def test_calculate_txty_reprojects_with_opencv():
+    """The recovered translation projects back onto the centre (cv2.projectPoints)."""
+    cv2 = pytest.importorskip("cv2")
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+    image_scale = 0.8
+    center_input = np.array([[[300.0, 180.0, 0.9]]], "float32")
+    camera = np.array([[K[0, 0], K[1, 1], K[0, 2], K[1, 2], 1000.0, image_scale]], "float32")
+    translation = np.asarray(layers.CalculateTxTy()([center_input, camera]))[0, 0].astype(np.float64)
+    projected, _ = cv2.projectPoints(translation[None], np.zeros(3), np.zeros(3), K, None)
+    np.testing.assert_allclose(projected[0, 0], center_input[0, 0, :2] / image_scale, rtol=1e-5)
+    assert translation[2] == pytest.approx(900.0, rel=1e-6)
+
+
+def test_scale_rotation_and_rescale_boxes(tmp_path):
+    rotation = np.random.default_rng(5).normal(size=(2, 5, 3)).astype("float32")
+    output = run_layer_test(layers.ScaleRotation, {"factor": 2.5}, rotation, tmp_path)
+    np.testing.assert_allclose(output, rotation * 2.5, rtol=1e-6)
+
+    boxes = np.random.default_rng(6).uniform(0, 100, (2, 4, 4)).astype("float32")
+    labels = np.array([[0, 1, -1, -1], [2, -1, -1, -1]], "int32")
+    camera = np.array([[1, 1, 0, 0, 1000, 0.5], [1, 1, 0, 0, 1000, 2.0]], "float32")
+    output = run_layer_test(layers.RescaleBoxes, {}, [boxes, labels, camera], tmp_path)
+    expected = boxes / camera[:, 5, None, None] * (labels >= 0)[..., None]
+    np.testing.assert_allclose(output, expected, rtol=1e-6)
+
+
+def _hand_made_detections():
+    """Six anchors, two classes; expected survivors by hand (IoU 0.5, threshold 0.5)."""
+    boxes = np.array(
+        [
+            [0, 0, 10, 10],  # 0: class 0, 0.9 -> kept
+            [1, 1, 11, 11],  # 1: class 0, 0.8, IoU 0.68 with 0 -> suppressed
+            [1, 1, 11, 11],  # 2: class 1, 0.7, overlaps 0 but other class -> kept
+            [50, 50, 60, 60],  # 3: class 0, 0.6 -> kept
+            [0, 0, 10, 10],  # 4: class 0, 0.3 -> below threshold
+            [100, 100, 110, 110],  # 5: class 1 0.55 and class 0 0.52 -> both kept
+        ],
+        "float32",
+    )
+    scores = np.array(
+        [[0.9, 0.1], [0.8, 0.2], [0.1, 0.7], [0.6, 0.0], [0.3, 0.1], [0.52, 0.55]], "float32"
+    )
+    rotation = np.arange(18, dtype="float32").reshape(6, 3)
+    translation = 100 + np.arange(18, dtype="float32").reshape(6, 3)
+    expected = [(0, 0, 0.9), (2, 1, 0.7), (3, 0, 0.6), (5, 1, 0.55), (5, 0, 0.52)]
+    return boxes, scores, rotation, translation, expected
+
+
+def test_filter_detections_hand_made_case(tmp_path):
+    boxes, scores, rotation, translation, expected = _hand_made_detections()
+    inputs = [boxes[None], scores[None], rotation[None], translation[None]]
+    kwargs = {"score_threshold": 0.5, "nms_threshold": 0.5, "max_detections": 7, "pre_nms_top_k": 12}
+    output = run_layer_test(layers.FilterDetections, kwargs, inputs, tmp_path)
+    assert output["labels"].dtype == np.int32
+    anchors_kept = [anchor for anchor, _, _ in expected]
+    np.testing.assert_array_equal(output["labels"][0], [label for _, label, _ in expected] + [-1, -1])
+    np.testing.assert_allclose(output["scores"][0], [score for _, _, score in expected] + [-1, -1], rtol=1e-6)
+    np.testing.assert_allclose(output["boxes"][0, :5], boxes[anchors_kept])
+    np.testing.assert_allclose(output["rotations"][0, :5], rotation[anchors_kept])
+    np.testing.assert_allclose(output["translations"][0, :5], translation[anchors_kept])
+    np.testing.assert_array_equal(output["boxes"][0, 5:], 0.0)
+
+
+def test_filter_detections_batched_and_vanilla():
+    """Batch items are independent; without pose inputs only boxes, scores, labels come out."""
+    boxes, scores, _, _, expected = _hand_made_detections()
+    batch_boxes = np.stack([boxes, boxes])
+    batch_scores = np.stack([scores, np.zeros_like(scores)])
+    output = layers.FilterDetections(max_detections=6)([batch_boxes, batch_scores])
+    assert sorted(output) == ["boxes", "labels", "scores"]
+    labels = np.asarray(output["labels"])
+    assert (labels[0] >= 0).sum() == len(expected)
+    assert (labels[1] == -1).all()
+
+
+def test_filter_detections_top_k_keeps_best_candidates():
+    """With pre_nms_top_k smaller than the candidates, the best-scoring ones survive."""
+    rng = np.random.default_rng(7)
+    corners = rng.uniform(0, 400, (200, 2)).astype("float32")
+    boxes = np.concatenate([corners, corners + 1.0], axis=-1)  # tiny, non-overlapping
+    scores = rng.uniform(0.6, 1.0, (200, 1)).astype("float32")
+    output = layers.FilterDetections(max_detections=100, pre_nms_top_k=50)([boxes[None], scores[None]])
+    kept = np.asarray(output["scores"])[0]
+    np.testing.assert_allclose(kept[:50], np.sort(scores[:, 0])[::-1][:50], rtol=1e-6)
+    assert (kept[50:] == -1).all()

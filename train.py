@@ -1,0 +1,589 @@
+"""Trains EfficientPose: the paper's recipe by default, named CPU recipes on request.
+
+Usage::
+
+    python train.py [options] linemod PATH --object-id N
+    python train.py [options] occlusion PATH
+    python train.py [options] bop PATH
+
+The defaults are the paper's and the original code's: φ=0, Adam (lr 1e-4, clipnorm 0.001), batch 1,
+frozen batch norm, 6D and colour augmentation, 500 "epochs" of 1,790 steps (ten passes over the 179
+training images of a Linemod object), an evaluation after every epoch, ReduceLROnPlateau on the
+mean point distance, and a checkpoint of the best ADD / ADD-S (Linemod) or ADD(-S) (Occlusion, BOP).
+
+The paper's recipe assumes COCO-pretrained weights. From random initialisation on a CPU it learns
+too slowly to show anything in minutes, so ``--recipe`` names tested alternatives (see
+``RECIPES``); every option a recipe sets can still be overridden on the command line.
+
+Files written to ``--snapshot-path`` (created; must be writable):
+
+- ``phi_{φ}_{dataset}_best_{metric}.weights.h5``: the best evaluation so far;
+- ``last.weights.h5`` and ``train_state.json``: weights + optimiser state after the last completed
+  epoch (written atomically) and the epoch, step count, learning rate and monitor states, which
+  ``--resume`` reads;
+- ``training_info.json``: class names, object ids, symmetry flags, φ, input size, the models_info
+  path, for ``inference.py`` and ``evaluate.py``;
+- ``training_log.csv``: losses, learning rate and evaluation metrics per epoch.
+
+TensorBoard events go to ``--tensorboard-dir``.
+"""
+import argparse
+import datetime
+import importlib.util
+import os
+import sys
+
+# 2 = no INFO/WARNING C++ logs; set before TensorFlow is imported.
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+import numpy as np  # noqa: E402
+
+import training  # noqa: E402
+
+# === The paper's recipe (Bukschat & Vetter 2020, Sec. 4.2) and the original train.py ===
+DEFAULT_PHI = 0
+DEFAULT_BATCH_SIZE = 1
+DEFAULT_LEARNING_RATE = 1e-4
+ADAM_CLIPNORM = 0.001
+DEFAULT_EPOCHS = 500
+# The original's "epoch": 10 passes over the 179 training images of one Linemod object.
+DEFAULT_STEPS = 179 * 10
+DEFAULT_EVAL_EVERY = 1
+DEFAULT_SCORE_THRESHOLD = 0.5
+DEFAULT_WORKERS = 4
+DEFAULT_MAX_QUEUE_SIZE = 10
+# Loss weights of the original train.py (classification 1, box 1, transformation 0.02).
+DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
+# ReduceLROnPlateau of the original train.py, on the mean point distance (mm).
+PLATEAU_FACTOR = 0.5
+PLATEAU_PATIENCE = 25
+PLATEAU_MIN_DELTA = 1e-4
+PLATEAU_MIN_LR = 1e-7
+PLATEAU_MONITOR = "MixedAveragePointDistanceMean_in_mm"
+
+STRATEGIES = ("default", "mirrored", "multi-worker")
+
+# Named recipes: defaults for the options below, found by the learning benchmarks on 2 CPU cores
+# from random initialisation. ``paper`` changes nothing.
+RECIPES = {
+    "paper": {},
+    # tests/bench/bench_overfit.py: memorise 8 images of one object (no augmentation).
+    "overfit": {
+        "lr": 1e-3,
+        "warmup_steps": 50,
+        "input_size": 256,
+        "no_freeze_bn": True,
+        "no_color_augmentation": True,
+        "no_6dof_augmentation": True,
+        "steps": 50,
+        "epochs": 30,
+    },
+    # make demo: learn a small synthetic Occlusion-layout dataset within about 12 minutes.
+    "cpu-demo": {
+        "lr": 1e-3,
+        "warmup_steps": 100,
+        "input_size": 256,
+        "no_freeze_bn": True,
+        "no_color_augmentation": True,
+        "steps": 100,
+        "epochs": 12,
+        "eval_every": 2,
+    },
+}
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def _loss_weights(text):
+    weights = dict(DEFAULT_LOSS_WEIGHTS)
+    for item in text.split(","):
+        if not item.strip():
+            continue
+        name, _, value = item.partition("=")
+        name = name.strip()
+        if name not in weights or not value:
+            raise argparse.ArgumentTypeError(
+                f"--loss-weights: expected name=value pairs with names {sorted(weights)}, got {item!r}"
+            )
+        weights[name] = float(value)
+    return weights
+
+
+def _recipe_help():
+    lines = []
+    for name, settings in RECIPES.items():
+        described = ", ".join(f"--{key.replace('_', '-')} {value}" for key, value in settings.items())
+        lines.append(f"{name}: {described or 'the paper recipe (the defaults)'}")
+    return "; ".join(lines)
+
+
+def build_parser():
+    """The argument parser (dataset subcommands from ``generators``)."""
+    import generators
+
+    date_and_time = datetime.datetime.now().strftime("%Y_%m_%d_%H_%M_%S")
+    parser = argparse.ArgumentParser(
+        description="Train EfficientPose on a Linemod, Occlusion or BOP dataset.",
+        epilog="Recipes: " + _recipe_help(),
+    )
+    add = parser.add_argument
+    add("--recipe", choices=sorted(RECIPES), default="paper",
+        help="named set of defaults (explicit options still win); 'cpu-demo' is the make-demo recipe "
+             "for CPUs from random initialisation, 'overfit' the learning benchmark's; default: paper")
+    add("--phi", type=int, default=DEFAULT_PHI, choices=range(8), help="scaling coefficient φ (default: 0)")
+    add("--input-size", type=int, default=None,
+        help="square network input size, a multiple of 128 (default: the φ table's, 512 for φ=0)")
+    add("--weights", default=None,
+        help="'imagenet' (keras' EfficientNet weights for the backbone, needs network), or a file loaded "
+             "by name with skip_mismatch: .keras / .weights.h5 of this project, or a keras EfficientNet "
+             "*_notop.h5 for the backbone (default: random initialisation)")
+    add("--freeze-backbone", action="store_true", help="do not train the EfficientNet backbone")
+    add("--no-freeze-bn", action="store_true", help="train the batch-norm layers (frozen by default, as in the paper)")
+    add("--batch-size", type=int, default=DEFAULT_BATCH_SIZE, help="images per step (default: 1)")
+    add("--lr", type=float, default=DEFAULT_LEARNING_RATE, help="Adam learning rate (default: 1e-4)")
+    add("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up over this many steps (default: 0)")
+    add("--loss-weights", type=_loss_weights, default=dict(DEFAULT_LOSS_WEIGHTS),
+        help="e.g. 'classification=1,regression=1,transformation=0.02' (the default)")
+    add("--epochs", type=int, default=DEFAULT_EPOCHS, help="number of epochs (default: 500)")
+    add("--steps", type=int, default=DEFAULT_STEPS, help="steps per epoch (default: 1790)")
+    add("--eval-every", type=int, default=DEFAULT_EVAL_EVERY,
+        help="evaluate every N epochs, and after the last (default: 1, as the original)")
+    add("--eval-split", choices=("test", "train"), default="test",
+        help="split the evaluation runs on (train: measure memorisation, no augmentation); default: test")
+    add("--max-eval-images", type=int, default=None, help="evaluate on the first N images only (default: all)")
+    add("--snapshot-path", default=os.path.join("checkpoints", date_and_time),
+        help="folder for checkpoints, the CSV log and training_info.json (default: checkpoints/<date>)")
+    add("--tensorboard-dir", default=os.path.join("logs", date_and_time),
+        help="TensorBoard log folder; '' disables it (default: logs/<date>)")
+    add("--no-snapshots", dest="snapshots", action="store_false", help="do not save weight checkpoints")
+    add("--no-evaluation", dest="evaluation", action="store_false", help="no evaluation during training")
+    add("--compute-val-loss", action="store_true", help="also compute the loss on the test split each epoch")
+    add("--score-threshold", type=float, default=DEFAULT_SCORE_THRESHOLD,
+        help="detection score threshold of the prediction model (default: 0.5)")
+    add("--validation-image-save-path", default=None,
+        help="save test images with ground-truth and predicted cuboids here at each evaluation")
+    add("--no-color-augmentation", action="store_true", help="no colour-space augmentation")
+    add("--no-6dof-augmentation", action="store_true", help="no 6D (rotation and scale) augmentation")
+    add("--multiprocessing", action="store_true", help="load batches in worker processes instead of threads")
+    add("--workers", type=int, default=DEFAULT_WORKERS,
+        help="parallel batch loaders (keras PyDataset workers; 1 loads in the training thread); default: 4")
+    add("--max-queue-size", type=int, default=DEFAULT_MAX_QUEUE_SIZE, help="prepared batches kept ready (default: 10)")
+    add("--seed", type=int, default=None,
+        help="seed for weights, shuffling and augmentation: runs with the same seed are identical on CPU "
+             "(default: a random seed, printed)")
+    add("--resume", metavar="DIR", default=None,
+        help="continue the run whose snapshots are in DIR (its last checkpoint, epoch, optimiser and "
+             "learning-rate state); give the same dataset and options again")
+    add("--strategy", choices=STRATEGIES, default="default",
+        help="tf.distribute strategy: mirrored (all visible GPUs, else all logical CPUs), multi-worker "
+             "(MultiWorkerMirroredStrategy from TF_CONFIG); default: none")
+    add("--run-eagerly", action="store_true",
+        help="run train steps eagerly: slower steps but no graph tracing (about 40 s); for tiny runs, "
+             "tests and debugging")
+    add("--verbose", type=int, default=1, choices=(0, 1, 2), help="Keras progress output (default: 1, a bar)")
+    generators.add_dataset_subparsers(parser)
+    return parser
+
+
+def parse_args(argv=None):
+    """Parses the command line, applying the chosen recipe's defaults first.
+
+    Args:
+        argv (list[str] | None): arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        argparse.Namespace: the options.
+    """
+    parser = build_parser()
+    recipe_parser = argparse.ArgumentParser(add_help=False)
+    recipe_parser.add_argument("--recipe", choices=sorted(RECIPES), default="paper")
+    known, _ = recipe_parser.parse_known_args(argv)
+    parser.set_defaults(**RECIPES[known.recipe])
+    args = parser.parse_args(argv)
+    _check_args(parser, args)
+    return args
+
+
+def _check_args(parser, args):
+    for name in ("batch_size", "epochs", "steps", "eval_every", "workers", "max_queue_size"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.lr <= 0:
+        parser.error(f"--lr must be > 0, got {args.lr}")
+    if args.warmup_steps < 0:
+        parser.error(f"--warmup-steps must be >= 0, got {args.warmup_steps}")
+    if args.resume and not os.path.isdir(args.resume):
+        parser.error(f"--resume {args.resume}: no such folder")
+
+
+# --------------------------------------------------------------------------- set-up
+
+
+def make_strategy(name):
+    """The tf.distribute strategy for ``--strategy``.
+
+    Args:
+        name (str): one of ``STRATEGIES``.
+
+    Returns:
+        tf.distribute.Strategy: the strategy (the default one for ``default``).
+    """
+    import tensorflow as tf
+
+    if name == "default":
+        return tf.distribute.get_strategy()
+    if name == "mirrored":
+        gpus = tf.config.list_logical_devices("GPU")
+        devices = [device.name for device in (gpus or tf.config.list_logical_devices("CPU"))]
+        return tf.distribute.MirroredStrategy(devices=devices)
+    if "TF_CONFIG" not in os.environ:
+        raise SystemExit("--strategy multi-worker needs TF_CONFIG (cluster and task) in the environment")
+    return tf.distribute.MultiWorkerMirroredStrategy()
+
+
+def is_chief(strategy):
+    """Whether this process writes files: always, except non-chief multi-worker tasks."""
+    resolver = getattr(strategy, "cluster_resolver", None)
+    if resolver is None or not getattr(resolver, "task_type", None):
+        return True
+    cluster = resolver.cluster_spec().as_dict()
+    if resolver.task_type == "chief":
+        return True
+    return resolver.task_type == "worker" and resolver.task_id == 0 and "chief" not in cluster
+
+
+def _seed_everything(args):
+    import keras
+
+    if args.seed is None:
+        args.seed = int.from_bytes(os.urandom(4), "little") % (2**31)
+        print(f"seed: {args.seed} (pass --seed {args.seed} to repeat this run)")
+    keras.utils.set_random_seed(args.seed)
+
+
+def create_generators(args):
+    """The training generator and the evaluation reader/generator.
+
+    Returns:
+        tuple: ``(train_generator, evaluation_generator)``; the evaluation one has no augmentation
+        and no shuffling, on ``--eval-split``.
+    """
+    import generators
+
+    common = {"batch_size": args.batch_size, "phi": args.phi, "input_size": args.input_size, "seed": args.seed}
+    train_generator = generators.create_generator(
+        args, train=True,
+        six_dof_augmentation=not args.no_6dof_augmentation,
+        color_augmentation=not args.no_color_augmentation,
+        **common,
+    )  # fmt: skip
+    evaluation_generator = generators.create_generator(
+        args, train=args.eval_split == "train",
+        six_dof_augmentation=False, color_augmentation=False, shuffle=False,
+        **common,
+    )  # fmt: skip
+    return train_generator, evaluation_generator
+
+
+def monitored_metric(args, generator):
+    """The metric whose best value is checkpointed, as the original chose it."""
+    if args.dataset_type == "linemod":
+        label = generator.object_id_to_label(args.object_id)
+        return "ADD-S" if generator.is_symmetric(label) else "ADD"
+    return "ADD(-S)"
+
+
+def build_models(args, num_classes):
+    """Training and prediction models, with ``--weights`` and the freezing options applied."""
+    import model as model_lib
+
+    weights = args.weights
+    if weights not in (None, "imagenet") and not os.path.isfile(weights):
+        raise SystemExit(f"--weights {weights}: file not found")
+    try:
+        return model_lib.build_EfficientPose(
+            args.phi,
+            num_classes=num_classes,
+            freeze_bn=not args.no_freeze_bn,
+            freeze_backbone=args.freeze_backbone,
+            score_threshold=args.score_threshold,
+            input_size=args.input_size,
+            weights=weights,
+        )
+    except model_lib.WeightsUnavailableError as error:
+        raise SystemExit(f"--weights {weights}: {error}") from error
+
+
+def compile_model(training_model, generator, args):
+    """Adam with the paper's clipnorm, the three losses and their weights."""
+    import keras
+
+    import losses
+
+    loss, loss_weights = losses.efficientpose_losses(generator.model_points_array(), loss_weights=args.loss_weights)
+    training_model.compile(
+        optimizer=keras.optimizers.Adam(learning_rate=args.lr, clipnorm=ADAM_CLIPNORM),
+        loss=loss,
+        loss_weights=loss_weights,
+        run_eagerly=args.run_eagerly,
+    )
+
+
+def input_size_of(args):
+    """The network input size this run uses."""
+    if args.input_size is not None:
+        return int(args.input_size)
+    import model as model_lib
+
+    return model_lib.PHI_PARAMETERS[args.phi].input_size
+
+
+def write_training_info(args, generator, snapshot_path, monitor):
+    """The JSON inference.py and evaluate.py read next to the checkpoints."""
+    info = {
+        "phi": args.phi,
+        "input_size": input_size_of(args),
+        "num_classes": generator.num_classes(),
+        "class_names": list(generator.class_names),
+        "object_ids": [int(i) for i in generator.object_ids],
+        "symmetric": [bool(flag) for flag in generator.symmetric_flags()],
+        "diameters": [float(generator.diameters[label]) for label in range(generator.num_classes())],
+        "models_info_path": _models_info_path(generator),
+        "translation_scale": float(generator.translation_scale),
+        "score_threshold": args.score_threshold,
+        "dataset_type": args.dataset_type,
+        "dataset_path": os.path.abspath(_dataset_path(args)),
+        "object_id": getattr(args, "object_id", None),
+        "monitor": monitor,
+        "best_checkpoint": best_checkpoint_name(args, monitor),
+        "last_checkpoint": training.LAST_WEIGHTS_FILENAME,
+        "recipe": args.recipe,
+    }
+    training.write_json_atomic(os.path.join(snapshot_path, training.TRAINING_INFO_FILENAME), info)
+    return info
+
+
+def _models_info_path(generator):
+    path = getattr(generator, "models_info_path", None)
+    return None if path is None else os.path.abspath(path)
+
+
+def _dataset_path(args):
+    for name in ("linemod_path", "occlusion_path", "bop_path", "dataset_path", "path"):
+        if getattr(args, name, None):
+            return getattr(args, name)
+    return ""
+
+
+def best_checkpoint_name(args, monitor):
+    """File name of the best checkpoint, the original's pattern with Keras 3's weights suffix."""
+    return f"phi_{args.phi}_{args.dataset_type}_best_{monitor}.weights.h5"
+
+
+# --------------------------------------------------------------------------- callbacks
+
+
+def create_callbacks(args, training_model, prediction_model, evaluation_generator, monitor, chief, resume_state):
+    """The callbacks, in the order that makes each see the previous ones' log entries.
+
+    Order: NaN guard, warm-up, evaluation (adds the metrics to the logs), best checkpoint,
+    ReduceLROnPlateau, NaN fill-in, last checkpoint (saves the monitors' updated state), CSV log,
+    TensorBoard.
+    """
+    import keras
+
+    from eval.callback import Evaluate
+    from eval.evaluator import LOG_KEYS
+
+    resume_state = resume_state or {}
+    monitors_state = resume_state.get("monitors", {})
+    guard = training.NaNGuard()
+    callbacks = [guard, training.LinearWarmup(args.lr, args.warmup_steps)]
+    if args.evaluation:
+        callbacks.append(Evaluate(
+            evaluation_generator,
+            prediction_model,
+            input_size=input_size_of(args),
+            every=args.eval_every,
+            last_epoch=args.epochs,
+            max_images=args.max_eval_images,
+            save_path=args.validation_image_save_path if chief else None,
+            tensorboard_dir=os.path.join(args.tensorboard_dir, "evaluation") if (chief and args.tensorboard_dir) else None,
+            guard=guard,
+            verbose=args.verbose > 0,
+        ))  # fmt: skip
+    checkpoints = []
+    if args.snapshots and args.evaluation and chief:
+        checkpoints.append(training.BestCheckpoint(
+            os.path.join(args.snapshot_path, best_checkpoint_name(args, monitor)),
+            monitor=monitor, mode="max", guard=guard,
+            initial_best=monitors_state.get(monitor, {}).get("best"),
+            verbose=args.verbose > 0,
+        ))  # fmt: skip
+    plateau = training.PlateauScheduler(
+        initial_state=monitors_state.get(PLATEAU_MONITOR),
+        monitor=PLATEAU_MONITOR, factor=PLATEAU_FACTOR, patience=PLATEAU_PATIENCE, verbose=1,
+        mode="min", min_delta=PLATEAU_MIN_DELTA, cooldown=0, min_lr=PLATEAU_MIN_LR,
+    )  # fmt: skip
+    callbacks += checkpoints + [plateau, training.FillMissingLogs(LOG_KEYS if args.evaluation else ())]
+    if args.snapshots and chief:
+        callbacks.append(training.LastCheckpoint(
+            args.snapshot_path, args.steps, guard=guard, monitors=checkpoints + [plateau],
+            extra_state={"argv": getattr(args, "argv", None), "recipe": args.recipe, "seed": args.seed},
+        ))  # fmt: skip
+    if chief:
+        callbacks.append(keras.callbacks.CSVLogger(os.path.join(args.snapshot_path, "training_log.csv"),
+                                                   append=bool(args.resume)))
+        if args.tensorboard_dir:
+            callbacks.append(keras.callbacks.TensorBoard(log_dir=args.tensorboard_dir, write_graph=False))
+    return callbacks, guard
+
+
+def _epoch_dataset(generator, start_batch, workers, use_multiprocessing, max_queue_size):
+    """An endless PyDataset over ``generator`` that runs through the images again and again.
+
+    Keras 3 stops an epoch when a finite dataset runs out, but the original's epoch (``--steps``)
+    spans several passes over the images. Batch k of pass p is a pure function of (seed, p, k):
+    the image order and each sample's random stream are derived from them, so parallel workers
+    and resumed runs (``start_batch``) see exactly the batches an uninterrupted run would.
+    """
+    import keras
+
+    from generators.common import TARGET_KEYS
+
+    class _EpochDataset(keras.utils.PyDataset):
+        def __init__(self):
+            super().__init__(workers=workers, use_multiprocessing=use_multiprocessing, max_queue_size=max_queue_size)
+            self.generator = generator
+            self.start_batch = int(start_batch)
+            self.batches_per_pass = len(generator)
+
+        @property
+        def num_batches(self):
+            return None
+
+        def __len__(self):
+            # Only used by code that insists on a length; the dataset is endless (num_batches None).
+            return self.batches_per_pass
+
+        def batch_indices(self, index):
+            pass_index, batch = divmod(self.start_batch + int(index), self.batches_per_pass)
+            size = self.generator.size()
+            order = np.arange(size)
+            if self.generator.shuffle:
+                order = np.random.default_rng([self.generator.seed, pass_index]).permutation(size)
+            batch_size = self.generator.batch_size
+            return pass_index, order[batch * batch_size:(batch + 1) * batch_size]
+
+        def __getitem__(self, index):
+            pass_index, indices = self.batch_indices(index)
+            samples = [
+                self.generator.load_sample(int(i), rng=self.generator.sample_rng(int(i), epoch=pass_index))
+                for i in indices
+            ]
+            inputs = {
+                "image": np.stack([sample["image"] for sample in samples]),
+                "camera_parameters": np.stack([sample["camera_parameters"] for sample in samples]),
+            }
+            targets = {key: np.stack([sample["targets"][key] for sample in samples]) for key in TARGET_KEYS}
+            return inputs, targets
+
+    return _EpochDataset()
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main(argv=None):
+    """Trains a model; returns the Keras History.
+
+    Args:
+        argv (list[str] | None): command line (default: ``sys.argv[1:]``).
+
+    Returns:
+        keras.callbacks.History: the fit history.
+
+    Raises:
+        training.TrainingDivergedError: the loss became NaN or infinite (the message names the step).
+        training.SnapshotPathError: ``--snapshot-path`` cannot be written (raised before training).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parse_args(argv)
+    args.argv = argv
+    if args.resume and args.snapshot_path != args.resume and "--snapshot-path" not in argv:
+        args.snapshot_path = args.resume
+    # Fail on an unwritable output folder before any data is read or model built.
+    training.check_writable_dir(args.snapshot_path, "--snapshot-path")
+    if args.tensorboard_dir and importlib.util.find_spec("tensorboard") is None:
+        print("warning: the tensorboard package is not installed (pip install tensorboard); "
+              "no TensorBoard logs will be written", file=sys.stderr)
+        args.tensorboard_dir = ""
+    if args.tensorboard_dir:
+        training.check_writable_dir(args.tensorboard_dir, "--tensorboard-dir")
+    if args.validation_image_save_path:
+        training.check_writable_dir(args.validation_image_save_path, "--validation-image-save-path")
+    resume_state = training.read_training_state(args.resume) if args.resume else None
+
+    strategy = make_strategy(args.strategy)
+    chief = is_chief(strategy)
+    _seed_everything(args)
+
+    print("Creating the generators...")
+    train_generator, evaluation_generator = create_generators(args)
+    monitor = monitored_metric(args, evaluation_generator)
+    print(f"  {train_generator.size()} training images, {evaluation_generator.size()} {args.eval_split} images, "
+          f"{train_generator.num_classes()} classes; input {input_size_of(args)}; checkpoint on {monitor}")
+
+    print("Building the model...")
+    with strategy.scope():
+        training_model, prediction_model = build_models(args, train_generator.num_classes())
+        compile_model(training_model, train_generator, args)
+    initial_epoch = 0
+    if args.resume:
+        resume_state = training.restore_last_checkpoint(training_model, args.resume)
+        initial_epoch = int(resume_state["epoch"])
+        print(f"Resuming after epoch {initial_epoch}: step {resume_state['iterations']}, "
+              f"learning rate {resume_state['learning_rate']:.3g}")
+    if chief:
+        write_training_info(args, train_generator, args.snapshot_path, monitor)
+
+    callbacks, guard = create_callbacks(
+        args, training_model, prediction_model, evaluation_generator, monitor, chief, resume_state
+    )
+    dataset = _epoch_dataset(
+        train_generator, initial_epoch * args.steps, args.workers, args.multiprocessing, args.max_queue_size
+    )
+    validation_data = None
+    if args.compute_val_loss:
+        validation_data = create_validation_dataset(args)
+    history = training_model.fit(
+        dataset,
+        steps_per_epoch=args.steps,
+        epochs=args.epochs,
+        initial_epoch=initial_epoch,
+        callbacks=callbacks,
+        validation_data=validation_data,
+        verbose=args.verbose,
+    )
+    if guard.diverged:
+        raise training.TrainingDivergedError(guard.message)
+    return history
+
+
+def create_validation_dataset(args):
+    """The test split as a finite PyDataset with targets, for ``--compute-val-loss``."""
+    import generators
+
+    return generators.create_generator(
+        args, train=False, batch_size=args.batch_size, phi=args.phi, input_size=args.input_size,
+        six_dof_augmentation=False, color_augmentation=False, shuffle=False, seed=args.seed,
+    )  # fmt: skip
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except (training.TrainingDivergedError, training.SnapshotPathError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(1)
