@@ -11,7 +11,7 @@ Formats (``--format``):
   is frozen first (``convert_variables_to_constants_v2`` then ``tf2onnx.convert.from_graph_def``):
   converting the Keras model or the unfrozen function turns the constants of EfficientNet's
   in-graph Normalization layer into required graph inputs (seen with TF 2.21 + tf2onnx 1.17).
-- ``openvino``: OpenVINO IR (``.xml`` + ``.bin``), converted from the ONNX export.
+- ``openvino``: OpenVINO IR (``.xml`` + ``.bin``, batch 1), converted from the SavedModel.
 
 After exporting, the file is loaded back through ``runtime.load_predictor`` and compared with the
 Keras model on the same inputs (``--no-verify`` skips it): the same kept detections (labels and
@@ -166,7 +166,11 @@ def export_tflite(prediction_model, output, batch_size=1):
 
 
 def export_openvino(prediction_model, output, batch_size=1):
-    """Writes an OpenVINO IR (``output`` .xml plus its .bin), converted from the ONNX export.
+    """Writes an OpenVINO IR (``output`` .xml plus its .bin), converted from a SavedModel.
+
+    OpenVINO reads the SavedModel's functional While loop (the padded NMS) directly; from the
+    ONNX export it fails on the Loop node (openvino 2026.4: "loop body graph canonical inputs
+    size does not match"), so the SavedModel is the source.
 
     Args:
         prediction_model (keras.Model): the Keras prediction model.
@@ -178,8 +182,8 @@ def export_openvino(prediction_model, output, batch_size=1):
     """
     openvino = _require("openvino")
     with tempfile.TemporaryDirectory() as scratch:
-        onnx_path = export_onnx(prediction_model, os.path.join(scratch, "model.onnx"), batch_size)
-        converted = openvino.convert_model(onnx_path)
+        saved_model = export_saved_model(prediction_model, os.path.join(scratch, "saved_model"), batch_size)
+        converted = openvino.convert_model(saved_model)
         # Weights stay f32: compressing them to f16 would cost the 1e-3 parity with Keras.
         openvino.save_model(converted, output, compress_to_fp16=False)
     return output
@@ -346,18 +350,19 @@ def _default_output(weights, export_format):
 def main(argv=None):
     """Command-line entry point; returns 0 on success (parity included unless ``--no-verify``)."""
     args = _parse_args(argv)
-    import training_info
-
-    info = training_info.load_for_weights(args.weights)
-    phi = args.phi if args.phi is not None else training_info.get(info, "phi")
-    num_classes = args.num_classes if args.num_classes is not None else training_info.num_classes(info)
-    prediction_model = runtime.load_keras_model(args.weights, phi, num_classes, args.input_size, args.score_threshold)
+    try:
+        prediction_model = runtime.load_keras_model(
+            args.weights, args.phi, args.num_classes, args.input_size, args.score_threshold
+        )
+    except (runtime.ModelLoadError, FileNotFoundError) as error:
+        raise SystemExit(f"--weights: {error}") from error
     output = args.output or _default_output(args.weights, args.export_format)
     start = time.perf_counter()
     export(prediction_model, args.export_format, output)
     print(f"exported {args.export_format} to {output} in {time.perf_counter() - start:.1f} s")
-    if info is not None:
-        training_info.copy_beside(info, output)
+    copied = runtime.copy_training_info(args.weights, output)
+    if copied:
+        print(f"copied the training run's metadata to {copied}")
     if not args.no_verify:
         try:
             report = verify(prediction_model, output, args.export_format, args.threads)

@@ -22,12 +22,17 @@ Example:
 """
 import json
 import os
+import shutil
 
 import numpy as np
 
 INPUT_NAMES = ("image", "camera_parameters")
 OUTPUT_NAMES = ("boxes", "scores", "labels", "rotations", "translations")
 DETECTION_OUTPUT_NAMES = ("boxes", "scores", "labels")
+# Written by train.py beside its checkpoints (training.TRAINING_INFO_FILENAME).
+TRAINING_INFO_FILENAME = "training_info.json"
+# train.py's default (the original's), used when nothing else names a threshold.
+DEFAULT_SCORE_THRESHOLD = 0.5
 BACKENDS = ("keras", "saved_model", "onnx", "openvino", "tflite")
 
 # OpenVINO picks bf16 on CPUs with AMX/AVX512-BF16 unless told otherwise; bf16 loses the 1e-3
@@ -329,15 +334,22 @@ class TFLitePredictor(Predictor):
         return self._runner(image=image, camera_parameters=camera_parameters)
 
 
-def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_threshold=None):
+def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_threshold=None, pose_heads=True):
     """The Keras prediction model from a ``.keras`` file or a weights file.
 
+    A ``.keras`` prediction model is loaded as it is. A weights file (``.weights.h5``, as train.py
+    writes) or a ``.keras`` training model is loaded into a prediction model rebuilt with
+    ``model.build_EfficientPose(phi, num_classes, input_size=..., weights=path)``; φ, the class
+    count and the input size default to the ``training_info.json`` beside the file.
+
     Args:
-        path (str): ``.keras`` model (prediction or training model) or ``.weights.h5``.
-        phi (int | None): needed for weights files.
-        num_classes (int | None): needed for weights files.
-        input_size (int | None): input side for weights files (default: φ's resolution).
-        score_threshold (float | None): for weights files, the FilterDetections threshold.
+        path (str): ``.keras`` model or ``.weights.h5``.
+        phi (int | None): φ of a weights file.
+        num_classes (int | None): class count of a weights file.
+        input_size (int | None): input side of a weights file (default: training_info, else φ's).
+        score_threshold (float | None): the FilterDetections threshold (default: the model's, or
+            the training run's for weights files).
+        pose_heads (bool): False for a vanilla EfficientDet weights file.
 
     Returns:
         keras.Model: the prediction model.
@@ -347,38 +359,43 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
     import layers  # noqa: F401  (registers the custom layers for deserialisation)
 
     path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"weights not found: {path}")
     if path.lower().endswith(".keras"):
         try:
             loaded = keras.saving.load_model(path, safe_mode=True, compile=False)
         except (ValueError, OSError, TypeError) as error:
             raise ModelLoadError(f"{path}: cannot load Keras model ({error})") from error
-        return _prediction_model_of(loaded, path, phi, num_classes, score_threshold)
+        if _is_prediction_model(loaded):
+            if score_threshold is not None:
+                set_score_threshold(loaded, score_threshold)
+            return loaded
+    info = read_training_info(path) or {}
+    phi = phi if phi is not None else info.get("phi")
+    num_classes = num_classes if num_classes is not None else info.get("num_classes")
     if phi is None or num_classes is None:
-        raise ModelLoadError(f"{path}: a weights file needs --phi and --num-classes (or a training_info.json beside it)")
+        raise ModelLoadError(
+            f"{path}: a weights file needs --phi and --num-classes (no {TRAINING_INFO_FILENAME} beside it)"
+        )
+    input_size = input_size if input_size is not None else info.get("input_size")
+    if score_threshold is None:
+        score_threshold = info.get("score_threshold", DEFAULT_SCORE_THRESHOLD)
     import model as model_lib
 
-    kwargs = {} if score_threshold is None else {"score_threshold": score_threshold}
-    training_model, prediction_model = model_lib.build_EfficientPose(
-        int(phi), int(num_classes), input_size=input_size, **kwargs
-    )
     try:
-        training_model.load_weights(path)
-    except ValueError:
-        prediction_model.load_weights(path)
+        _, prediction_model = model_lib.build_EfficientPose(
+            int(phi), int(num_classes), input_size=input_size, score_threshold=float(score_threshold),
+            pose_heads=pose_heads, weights=path,
+        )
+    except (model_lib.WeightsUnavailableError, ValueError) as error:
+        raise ModelLoadError(f"{path}: cannot load weights for phi={phi}, {num_classes} classes ({error})") from error
     return prediction_model
 
 
-def _prediction_model_of(loaded, path, phi, num_classes, score_threshold):
-    """A loaded model is either a prediction model or a training model (then rebuilt)."""
-    output_names = set(getattr(loaded, "output_names", []) or [])
-    if set(OUTPUT_NAMES) <= output_names or len(loaded.outputs) == len(OUTPUT_NAMES):
-        if score_threshold is not None:
-            set_score_threshold(loaded, score_threshold)
-        return loaded
-    raise ModelLoadError(
-        f"{path}: this is a training model (outputs {sorted(output_names)}); pass the prediction model "
-        "that train.py saves, or its .weights.h5 with --phi and --num-classes"
-    )
+def _is_prediction_model(loaded):
+    names = set(getattr(loaded, "output_names", None) or [])
+    outputs = loaded.output if isinstance(getattr(loaded, "output", None), dict) else {}
+    return set(DETECTION_OUTPUT_NAMES) <= (names | set(outputs))
 
 
 def set_score_threshold(prediction_model, score_threshold):
@@ -398,22 +415,72 @@ def set_score_threshold(prediction_model, score_threshold):
     found[0].score_threshold = float(score_threshold)
 
 
-def read_training_info(weights_path):
-    """The JSON train.py writes beside its checkpoints, if there is one.
+def find_training_info(weights_path):
+    """Path of the ``training_info.json`` that belongs to a model, or None.
+
+    Looked for inside a SavedModel directory, then beside the file (train.py writes it next to its
+    checkpoints; export.py copies it next to its exports).
 
     Args:
-        weights_path (str): the weights file or exported model.
+        weights_path (str | os.PathLike): weights file, exported model or SavedModel directory.
 
     Returns:
-        dict | None: the parsed JSON, or None when no such file is found.
+        str | None: the JSON file, if one exists.
     """
-    from training_info import find_training_info
+    path = os.path.abspath(os.fspath(weights_path))
+    candidates = [os.path.join(path, TRAINING_INFO_FILENAME)] if os.path.isdir(path) else []
+    candidates.append(os.path.join(os.path.dirname(path), TRAINING_INFO_FILENAME))
+    return next((candidate for candidate in candidates if os.path.isfile(candidate)), None)
 
+
+def read_training_info(weights_path):
+    """The training run's metadata for a model (see train.py ``write_training_info``), if any.
+
+    Args:
+        weights_path (str | os.PathLike): weights file, exported model or SavedModel directory.
+
+    Returns:
+        dict | None: with ``phi``, ``input_size``, ``num_classes``, ``class_names``,
+        ``object_ids``, ``symmetric``, ``models_info_path``, ``translation_scale``,
+        ``score_threshold``, ...; None when there is no such file.
+
+    Raises:
+        ModelLoadError: the file exists but is not a JSON object.
+    """
     found = find_training_info(weights_path)
     if found is None:
         return None
     with open(found, encoding="utf-8") as file:
-        return json.load(file)
+        try:
+            info = json.load(file)
+        except json.JSONDecodeError as error:
+            raise ModelLoadError(f"{found}: not valid JSON ({error})") from error
+    if not isinstance(info, dict):
+        raise ModelLoadError(f"{found}: expected a JSON object")
+    info["_path"] = found
+    return info
+
+
+def copy_training_info(weights_path, output):
+    """Copies a model's ``training_info.json`` next to (or into) its export, unless one is there.
+
+    Args:
+        weights_path (str): the source model.
+        output (str): the exported file or SavedModel directory.
+
+    Returns:
+        str | None: the written file, or None when there was nothing to copy or one exists.
+    """
+    source = find_training_info(weights_path)
+    if source is None:
+        return None
+    output = os.path.abspath(os.fspath(output))
+    folder = output if os.path.isdir(output) else os.path.dirname(output)
+    target = os.path.join(folder, TRAINING_INFO_FILENAME)
+    if os.path.exists(target):
+        return None
+    shutil.copyfile(source, target)
+    return target
 
 
 def load_predictor(path, backend=None, threads=None, phi=None, num_classes=None, input_size=None,

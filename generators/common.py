@@ -12,6 +12,7 @@ Example:
     >>> inputs["image"].shape, targets["transformation"].shape  # doctest: +SKIP
     ((1, 512, 512, 3), (1, 49104, 11))
 """
+import functools
 import json
 import math
 import os
@@ -321,6 +322,18 @@ def boxes_from_mask(mask, mask_values):
     return boxes, present
 
 
+def _model_points(path, num_points):
+    """Sampled model points, cached per (file, modification time): ASCII PLYs take ~1 s to parse,
+    and training builds a training and an evaluation generator over the same models."""
+    require_file(path, "model file")
+    return _cached_model_points(path, os.path.getmtime(path), num_points).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_model_points(path, modification_time, num_points):
+    return sample_model_points(load_ply(path)["points"], num_points).astype(np.float32)
+
+
 # --------------------------------------------------------------------------------------------
 # The base dataset
 # --------------------------------------------------------------------------------------------
@@ -414,8 +427,7 @@ class Generator(keras.utils.PyDataset):
                 raise DatasetError(f"models_info has no entry for object {object_id} (has {sorted(models_info)})")
             self.models_info[label] = models_info[object_id]
             self.diameters[label] = float(models_info[object_id]["diameter"])
-            points = load_ply(model_paths[object_id])["points"]
-            self.model_points[label] = sample_model_points(points, self.num_model_points).astype(np.float32)
+            self.model_points[label] = _model_points(os.fspath(model_paths[object_id]), self.num_model_points)
 
     def num_classes(self):
         """Number of object classes C."""

@@ -3,6 +3,7 @@
 The pose check is independent of the readers' own code paths: model vertices are projected with
 cv2.projectPoints and compared with the mask read by OpenCV from disk.
 """
+import functools
 import json
 import os
 import shutil
@@ -11,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from scipy.spatial import cKDTree
 
 import synthesize
 from generators.bop import BOPGenerator
@@ -37,6 +39,7 @@ def synthetic(tmp_path_factory):
     return root
 
 
+@functools.lru_cache(maxsize=None)
 def _vertices(model_path):
     return load_ply(model_path)["points"]
 
@@ -57,9 +60,11 @@ def _inside_fraction(points, mask):
 
 
 def _projected_box(points, shape):
+    """Box of the projected vertices that fall inside the frame (objects cut by the border)."""
     height, width = shape
-    x1, y1 = np.clip(np.floor(points.min(axis=0)), 0, [width, height])
-    x2, y2 = np.clip(np.floor(points.max(axis=0)) + 1, 0, [width, height])
+    in_frame = points[(points[:, 0] >= 0) & (points[:, 0] < width) & (points[:, 1] >= 0) & (points[:, 1] < height)]
+    x1, y1 = np.floor(in_frame.min(axis=0))
+    x2, y2 = np.floor(in_frame.max(axis=0)) + 1
     return np.array([x1, y1, x2, y2])
 
 
@@ -72,7 +77,7 @@ def _check_poses(generator, object_mask, model_path, min_inside, check_box=True)
         camera_matrix = generator.load_camera_matrix(image_index)
         for k, label in enumerate(annotations["labels"]):
             object_id = generator.label_to_object_id(label)
-            points = _projection(_vertices(model_path(object_id)), annotations["rotations"][k],
+            points = _projection(_vertices(str(model_path(object_id))), annotations["rotations"][k],
                                  annotations["translations"][k], camera_matrix)
             region = object_mask(mask, annotations, k)
             fraction = _inside_fraction(points, region)
@@ -158,9 +163,9 @@ def test_model_points_and_diameters_for_the_loss(lmo_sample):
     info = yaml.safe_load(open(lmo_sample / "linemod_preprocessed" / "models" / "models_info.yml"))
     for label, object_id in enumerate(generator.object_ids):
         assert generator.diameters[label] == pytest.approx(info[object_id]["diameter"])
-        vertices = _vertices(lmo_sample / "linemod_preprocessed" / "models" / f"obj_{object_id:02d}.ply")
+        vertices = _vertices(str(lmo_sample / "linemod_preprocessed" / "models" / f"obj_{object_id:02d}.ply"))
         # Each sampled point is a model vertex.
-        distances = np.linalg.norm(generator.model_points[label][:, None] - vertices[None, ::1], axis=-1).min(axis=1)
+        distances, _ = cKDTree(vertices).query(generator.model_points[label])
         assert distances.max() < 1e-3
 
 
