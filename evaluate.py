@@ -23,9 +23,9 @@ import sys
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from eval import evaluator  # noqa: E402
+from eval import evaluator
 
 # Thresholds of the accuracy-versus-threshold plot, as fractions of the diameter.
 PLOT_THRESHOLDS = np.linspace(0.0, 0.5, 101)

@@ -36,9 +36,9 @@ import sys
 # 2 = no INFO/WARNING C++ logs; set before TensorFlow is imported.
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import training  # noqa: E402
+import training
 
 # === The paper's recipe (Bukschat & Vetter 2020, Sec. 4.2) and the original train.py ===
 DEFAULT_PHI = 0
@@ -73,6 +73,7 @@ RECIPES = {
         "warmup_steps": 50,
         "input_size": 256,
         "no_freeze_bn": True,
+        "bn_momentum": 0.9,
         "no_color_augmentation": True,
         "no_6dof_augmentation": True,
         "steps": 50,
@@ -84,6 +85,7 @@ RECIPES = {
         "warmup_steps": 100,
         "input_size": 256,
         "no_freeze_bn": True,
+        "bn_momentum": 0.9,
         "no_color_augmentation": True,
         "steps": 100,
         "epochs": 12,
@@ -110,10 +112,19 @@ def _loss_weights(text):
     return weights
 
 
+def _option_text(key, value):
+    flag = "--" + key.replace("_", "-")
+    if value is True:
+        return flag
+    if isinstance(value, dict):
+        return f"{flag} " + ",".join(f"{name}={weight:g}" for name, weight in value.items())
+    return f"{flag} {value:g}" if isinstance(value, float) else f"{flag} {value}"
+
+
 def _recipe_help():
     lines = []
     for name, settings in RECIPES.items():
-        described = ", ".join(f"--{key.replace('_', '-')} {value}" for key, value in settings.items())
+        described = " ".join(_option_text(key, value) for key, value in settings.items())
         lines.append(f"{name}: {described or 'the paper recipe (the defaults)'}")
     return "; ".join(lines)
 
@@ -140,6 +151,10 @@ def build_parser():
              "*_notop.h5 for the backbone (default: random initialisation)")
     add("--freeze-backbone", action="store_true", help="do not train the EfficientNet backbone")
     add("--no-freeze-bn", action="store_true", help="train the batch-norm layers (frozen by default, as in the paper)")
+    add("--bn-momentum", type=float, default=None,
+        help="momentum of the batch-norm moving statistics (default: the model's, 0.997 / keras' 0.99); "
+             "with trainable BN from random initialisation a low value (0.9) lets inference-mode "
+             "statistics follow the training ones within tens of steps")
     add("--batch-size", type=int, default=DEFAULT_BATCH_SIZE, help="images per step (default: 1)")
     add("--lr", type=float, default=DEFAULT_LEARNING_RATE, help="Adam learning rate (default: 1e-4)")
     add("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up over this many steps (default: 0)")
@@ -302,7 +317,7 @@ def build_models(args, num_classes):
     if weights not in (None, "imagenet") and not os.path.isfile(weights):
         raise SystemExit(f"--weights {weights}: file not found")
     try:
-        return model_lib.build_EfficientPose(
+        models = model_lib.build_EfficientPose(
             args.phi,
             num_classes=num_classes,
             freeze_bn=not args.no_freeze_bn,
@@ -313,6 +328,20 @@ def build_models(args, num_classes):
         )
     except model_lib.WeightsUnavailableError as error:
         raise SystemExit(f"--weights {weights}: {error}") from error
+    if args.bn_momentum is not None:
+        set_batch_norm_momentum(models[0], args.bn_momentum)
+    return models
+
+
+def set_batch_norm_momentum(training_model, momentum):
+    """Sets the moving-statistics momentum of every BatchNormalization layer (before tracing)."""
+    import keras
+
+    if not 0.0 <= momentum < 1.0:
+        raise SystemExit(f"--bn-momentum must be in [0, 1), got {momentum}")
+    for layer in training_model._flatten_layers(include_self=False):
+        if isinstance(layer, keras.layers.BatchNormalization):
+            layer.momentum = float(momentum)
 
 
 def compile_model(training_model, generator, args):
@@ -349,7 +378,7 @@ def write_training_info(args, generator, snapshot_path, monitor):
         "object_ids": [int(i) for i in generator.object_ids],
         "symmetric": [bool(flag) for flag in generator.symmetric_flags()],
         "diameters": [float(generator.diameters[label]) for label in range(generator.num_classes())],
-        "models_info_path": _models_info_path(generator),
+        "models_info_path": _models_info_path(args, generator),
         "translation_scale": float(generator.translation_scale),
         "score_threshold": args.score_threshold,
         "dataset_type": args.dataset_type,
@@ -364,9 +393,13 @@ def write_training_info(args, generator, snapshot_path, monitor):
     return info
 
 
-def _models_info_path(generator):
+def _models_info_path(args, generator):
+    """The dataset's models_info file (the readers do not expose it; the layouts fix its place)."""
     path = getattr(generator, "models_info_path", None)
-    return None if path is None else os.path.abspath(path)
+    if path is None:
+        name = "models_info.json" if args.dataset_type == "bop" else "models_info.yml"
+        path = os.path.join(_dataset_path(args), "models", name)
+    return os.path.abspath(path) if os.path.isfile(path) else None
 
 
 def _dataset_path(args):
@@ -564,6 +597,7 @@ def main(argv=None):
         initial_epoch=initial_epoch,
         callbacks=callbacks,
         validation_data=validation_data,
+        shuffle=False,  # the epoch dataset shuffles itself, per pass
         verbose=args.verbose,
     )
     if guard.diverged:

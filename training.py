@@ -209,6 +209,13 @@ class PlateauScheduler(keras.callbacks.ReduceLROnPlateau):
     def _is_improvement(self, monitor_value, reference_value):
         return _nan_safe_improvement(self, monitor_value, reference_value)
 
+    def on_epoch_end(self, epoch, logs=None):
+        if logs is not None and logs.get(self.monitor) is None:
+            # An epoch without evaluation: nothing to compare, and no warning for it.
+            logs["learning_rate"] = _learning_rate(self.model)
+            return
+        super().on_epoch_end(epoch, logs)
+
     def state(self):
         """The values to restore on resume."""
         best = None if self.best is None else float(self.best)

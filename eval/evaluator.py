@@ -91,7 +91,7 @@ def object_infos_from_reader(reader):
         dict[int, ObjectInfo]: keyed by label.
     """
     points = np.asarray(reader.model_points_array(), dtype=np.float64)
-    symmetric = set(int(label) for label in reader.symmetric_labels)
+    symmetric = {int(label) for label in reader.symmetric_labels}
     object_ids = getattr(reader, "object_ids", None)
     infos = {}
     for label in range(reader.num_classes()):
@@ -271,7 +271,7 @@ def summarize_object(errors, info, add_threshold, proj2d_threshold, cm_translati
     adds_ok = metrics.add_success(errors["adds"], info.diameter, add_threshold)
     mixed = errors["adds"] if info.symmetric else errors["add"]
     summary = {
-        NUM_INSTANCES_KEY: int(len(detected)),
+        NUM_INSTANCES_KEY: len(detected),
         NUM_DETECTED_KEY: int(detected.sum()),
         ADD_KEY: _fraction(add_ok),
         ADDS_KEY: _fraction(adds_ok),

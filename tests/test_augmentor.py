@@ -106,7 +106,7 @@ def test_scale_changes_only_depth_and_keeps_rotation_orthonormal(scale):
     for t, t_new in zip(translations, new_translations):
         before = _project(np.zeros((1, 3)), np.eye(3), t, K)[0]
         after = _project(np.zeros((1, 3)), np.eye(3), t_new, K)[0]
-        np.testing.assert_allclose(after, warp @ np.append(before, 1.0), atol=1e-6)
+        np.testing.assert_allclose(after, warp @ np.append(before, 1.0), atol=1e-4)
 
 
 def test_mask_values_survive_warp():

@@ -1,0 +1,88 @@
+"""evaluate.py: loads a train.py checkpoint and prints the tables; JSON and plot outputs."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+import evaluate
+import synthesize
+import train
+from eval import evaluator
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    base = tmp_path_factory.mktemp("evaluate")
+    root = str(base / "occlusion")
+    synthesize.synthesize(root, layout="occlusion", num_objects=2, num_images=4, seed=5, train_fraction=0.5,
+                          width=320, height=240)
+    run_dir = base / "run"
+    train.main([
+        "--input-size", "128", "--epochs", "1", "--steps", "1", "--seed", "0", "--run-eagerly",
+        "--workers", "1", "--verbose", "0", "--no-evaluation", "--snapshot-path", str(run_dir),
+        "--tensorboard-dir", "", "occlusion", root,
+    ])  # fmt: skip
+    return root, run_dir / "last.weights.h5"
+
+
+def test_evaluate_loads_checkpoint_and_prints_tables(checkpoint, tmp_path, capsys):
+    root, weights = checkpoint
+    output, plot = tmp_path / "metrics.json", tmp_path / "curve.png"
+    # φ and the input size come from the training_info.json beside the weights.
+    results = evaluate.main(["--weights", str(weights), "--output", str(output), "--plot", str(plot),
+                             "--no-progress", "occlusion", root])
+    text = capsys.readouterr().out
+    with open(os.path.join(root, "models", "objects.json"), encoding="utf-8") as file:
+        names = [entry["name"] for entry in json.load(file).values()]
+    assert "ADD(-S) [%]" in text and "Average" in text and "input 128" in text
+    for name in names:
+        assert name in text
+    saved = json.loads(output.read_text())
+    assert saved["settings"]["input_size"] == 128
+    assert set(saved["per_object"]) == set(names)
+    for entry in saved["per_object"].values():
+        assert set(evaluator.ACCURACY_KEYS) <= set(entry["metrics"])
+        assert len(entry["per_instance_distances"]["add"]) == entry["metrics"]["num_instances"] == 2
+    assert saved["average"]["ADD(-S)"] == pytest.approx(results["average"]["ADD(-S)"])
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _perfect_results():
+    objects = {
+        0: evaluator.ObjectInfo("ape", np.eye(3) * 10.0, 20.0, False, 1),
+        1: evaluator.ObjectInfo("glue", np.eye(3) * 10.0, 20.0, True, 12),
+    }
+    truths, predictions = [], []
+    for shift in (0.0, 30.0):
+        truth = {
+            "labels": np.array([0, 1]), "bboxes": np.array([[10, 10, 50, 50], [60, 60, 90, 90]], float),
+            "rotations": np.zeros((2, 3)), "translations": np.array([[0, 0, 500.0], [40, 0, 600.0]]),
+            "camera_matrix": np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]),
+        }  # fmt: skip
+        truths.append(truth)
+        prediction = {"boxes": truth["bboxes"], "scores": np.ones(2), "labels": truth["labels"],
+                      "rotations": truth["rotations"], "translations": truth["translations"].copy()}
+        prediction["translations"][0, 0] += shift  # object 0 wrong in the second image
+        predictions.append(prediction)
+    return evaluator.evaluate_predictions(predictions, truths, objects), objects
+
+
+def test_tables_follow_the_paper_layout():
+    results, objects = _perfect_results()
+    table = evaluate.paper_table(results, objects)
+    header, _, row = table.splitlines()
+    assert [c.strip() for c in header.split("|")] == ["Method", "ape", "glue*", "Average"]
+    assert [c.strip() for c in row.split("|")] == ["ADD(-S) [%]", "50.00", "100.00", "75.00"]
+    lines = evaluate.metrics_table(results, objects).splitlines()
+    assert lines[2].startswith("01 ape") and lines[3].startswith("12 glue*") and lines[4].startswith("Average")
+    # Translation error of object 0: 0 and 30 mm -> 15 ± 15.
+    assert "15.0 ±  15.0" in lines[2]
+
+
+def test_accuracy_curve_plot_and_json_have_every_instance(tmp_path):
+    results, objects = _perfect_results()
+    data = evaluate.results_to_json(results, objects, {})
+    assert data["per_object"]["ape"]["per_instance_distances"]["add"] == [0.0, 30.0]
+    evaluate.save_plot(results, objects, tmp_path / "p.png")
+    assert (tmp_path / "p.png").stat().st_size > 1000
