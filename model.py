@@ -126,12 +126,24 @@ def build_backbone(image_input, backbone_name, weights=None):
             "access pass a local file instead: --weights path/to/file.weights.h5 (a saved "
             f"EfficientPose) or a keras {backbone_name.lower()}_notop.h5 file."
         ) from error
+    _name_preprocessing_layers(backbone)
     names = [layer.name for layer in backbone.layers]
     taps = []
     for group in BACKBONE_TAP_BLOCKS:
         last = [name for name in names if name.startswith(f"block{group}")][-1]
         taps.append(backbone.get_layer(last).output)
     return taps, backbone
+
+
+def _name_preprocessing_layers(backbone):
+    """Gives keras.applications' auto-named input layers (rescaling, normalization) fixed names.
+
+    Keras numbers auto-named layers per process ("normalization_1" for the second model built),
+    which would break loading weights by layer name between two models of one session.
+    """
+    for index, layer in enumerate(backbone.layers):
+        if not layer.name.startswith(("stem", "block", "top")) and not isinstance(layer, keras.layers.InputLayer):
+            layer.name = f"backbone_{type(layer).__name__.lower()}_{index}"
 
 
 def _resample(feature, from_level, to_level, name):

@@ -68,26 +68,32 @@ STRATEGIES = ("default", "mirrored", "multi-worker")
 RECIPES = {
     "paper": {},
     # tests/bench/bench_overfit.py: memorise 8 images of one object (no augmentation).
+    # Trainable BN at batch 1 learns fast but its per-image statistics differ from the moving
+    # averages inference uses (no detections at evaluation); frozen BN from random weights is an
+    # unnormalised network that learns classification very slowly. A batch of all 8 images makes
+    # batch and moving statistics agree.
     "overfit": {
         "lr": 1e-3,
-        "warmup_steps": 50,
+        "warmup_steps": 25,
         "input_size": 256,
+        "batch_size": 8,
         "no_freeze_bn": True,
         "bn_momentum": 0.9,
         "no_color_augmentation": True,
         "no_6dof_augmentation": True,
-        "steps": 50,
-        "epochs": 30,
+        "steps": 25,
+        "epochs": 16,
     },
     # make demo: learn a small synthetic Occlusion-layout dataset within about 12 minutes.
     "cpu-demo": {
         "lr": 1e-3,
         "warmup_steps": 100,
         "input_size": 256,
+        "batch_size": 8,
         "no_freeze_bn": True,
         "bn_momentum": 0.9,
         "no_color_augmentation": True,
-        "steps": 100,
+        "steps": 25,
         "epochs": 12,
         "eval_every": 2,
     },
@@ -151,6 +157,7 @@ def build_parser():
              "*_notop.h5 for the backbone (default: random initialisation)")
     add("--freeze-backbone", action="store_true", help="do not train the EfficientNet backbone")
     add("--no-freeze-bn", action="store_true", help="train the batch-norm layers (frozen by default, as in the paper)")
+    add("--freeze-bn", dest="no_freeze_bn", action="store_false", help="freeze batch norm even if the recipe does not")
     add("--bn-momentum", type=float, default=None,
         help="momentum of the batch-norm moving statistics (default: the model's, 0.997 / keras' 0.99); "
              "with trainable BN from random initialisation a low value (0.9) lets inference-mode "
