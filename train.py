@@ -174,6 +174,9 @@ def build_parser():
     add("--eval-split", choices=("test", "train"), default="test",
         help="split the evaluation runs on (train: measure memorisation, no augmentation); default: test")
     add("--max-eval-images", type=int, default=None, help="evaluate on the first N images only (default: all)")
+    add("--time-budget", type=float, default=None, metavar="MINUTES",
+        help="stop at the first epoch end after this much training time, with a final evaluation "
+             "(default: no limit)")
     add("--snapshot-path", default=os.path.join("checkpoints", date_and_time),
         help="folder for checkpoints, the CSV log and training_info.json (default: checkpoints/<date>)")
     add("--tensorboard-dir", default=os.path.join("logs", date_and_time),
@@ -439,7 +442,8 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
     resume_state = resume_state or {}
     monitors_state = resume_state.get("monitors", {})
     guard = training.NaNGuard()
-    callbacks = [guard, training.LinearWarmup(args.lr, args.warmup_steps)]
+    budget = training.TimeBudget(args.time_budget)
+    callbacks = [guard, budget, training.LinearWarmup(args.lr, args.warmup_steps)]
     if args.evaluation:
         callbacks.append(Evaluate(
             evaluation_generator,
@@ -451,6 +455,7 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
             save_path=args.validation_image_save_path if chief else None,
             tensorboard_dir=os.path.join(args.tensorboard_dir, "evaluation") if (chief and args.tensorboard_dir) else None,
             guard=guard,
+            budget=budget,
             verbose=args.verbose > 0,
         ))  # fmt: skip
     checkpoints = []
@@ -481,12 +486,15 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
 
 
 def _epoch_dataset(generator, start_batch, workers, use_multiprocessing, max_queue_size):
-    """An endless PyDataset over ``generator`` that runs through the images again and again.
+    """An endless PyDataset streaming ``generator``'s images pass after pass.
 
     Keras 3 stops an epoch when a finite dataset runs out, but the original's epoch (``--steps``)
-    spans several passes over the images. Batch k of pass p is a pure function of (seed, p, k):
-    the image order and each sample's random stream are derived from them, so parallel workers
-    and resumed runs (``start_batch``) see exactly the batches an uninterrupted run would.
+    spans several passes over the images. Sample k of the stream is image ``order_p[k mod N]`` of
+    pass p = k // N, where ``order_p`` is a permutation drawn from (seed, p), and its augmentation
+    stream comes from (seed, p, image): every batch is a pure function of its index, so parallel
+    workers and resumed runs (``start_batch``) see exactly the batches an uninterrupted run would.
+    Batches are always full (they run on into the next pass), which a distribution strategy
+    needs to give every replica a share.
     """
     import keras
 
@@ -497,30 +505,34 @@ def _epoch_dataset(generator, start_batch, workers, use_multiprocessing, max_que
             super().__init__(workers=workers, use_multiprocessing=use_multiprocessing, max_queue_size=max_queue_size)
             self.generator = generator
             self.start_batch = int(start_batch)
-            self.batches_per_pass = len(generator)
 
         @property
         def num_batches(self):
             return None
 
         def __len__(self):
-            # Only used by code that insists on a length; the dataset is endless (num_batches None).
-            return self.batches_per_pass
+            # Only for code that insists on a length; the dataset is endless (num_batches None).
+            return len(self.generator)
 
-        def batch_indices(self, index):
-            pass_index, batch = divmod(self.start_batch + int(index), self.batches_per_pass)
-            size = self.generator.size()
-            order = np.arange(size)
-            if self.generator.shuffle:
-                order = np.random.default_rng([self.generator.seed, pass_index]).permutation(size)
-            batch_size = self.generator.batch_size
-            return pass_index, order[batch * batch_size:(batch + 1) * batch_size]
+        def sample_indices(self, index):
+            """(pass, image index) of every sample of batch ``index``."""
+            size, batch_size = self.generator.size(), self.generator.batch_size
+            first = (self.start_batch + int(index)) * batch_size
+            samples = []
+            for position in range(first, first + batch_size):
+                pass_index, offset = divmod(position, size)
+                samples.append((pass_index, int(self._order(pass_index)[offset])))
+            return samples
+
+        def _order(self, pass_index):
+            if not self.generator.shuffle:
+                return np.arange(self.generator.size())
+            return np.random.default_rng([self.generator.seed, pass_index]).permutation(self.generator.size())
 
         def __getitem__(self, index):
-            pass_index, indices = self.batch_indices(index)
             samples = [
-                self.generator.load_sample(int(i), rng=self.generator.sample_rng(int(i), epoch=pass_index))
-                for i in indices
+                self.generator.load_sample(image, rng=self.generator.sample_rng(image, epoch=pass_index))
+                for pass_index, image in self.sample_indices(index)
             ]
             inputs = {
                 "image": np.stack([sample["image"] for sample in samples]),

@@ -19,6 +19,7 @@ import json
 import math
 import os
 import tempfile
+import time
 
 import keras
 import numpy as np
@@ -149,6 +150,36 @@ class NaNGuard(keras.callbacks.Callback):
             )
             print(f"\n{self.message}", flush=True)
             self.model.stop_training = True
+
+
+class TimeBudget(keras.callbacks.Callback):
+    """Stops training at the first epoch end after ``minutes`` of wall time.
+
+    Placed before the evaluation callback, it lets that callback know (``exhausted``) that this
+    epoch is the last, so the run still ends with an evaluation and its checkpoints.
+
+    Args:
+        minutes (float | None): the budget; None or 0 disables it.
+    """
+
+    def __init__(self, minutes):
+        super().__init__()
+        self.seconds = None if not minutes else float(minutes) * 60.0
+        self.exhausted = False
+        self._start = None
+
+    def on_train_begin(self, logs=None):
+        self._start = time.monotonic()
+
+    def on_epoch_end(self, epoch, logs=None):
+        if self.seconds is None or self._start is None:
+            return
+        elapsed = time.monotonic() - self._start
+        if elapsed >= self.seconds:
+            self.exhausted = True
+            self.model.stop_training = True
+            print(f"\ntime budget of {self.seconds / 60:.1f} min used up after epoch {epoch + 1} "
+                  f"({elapsed / 60:.1f} min): stopping", flush=True)
 
 
 class LinearWarmup(keras.callbacks.Callback):

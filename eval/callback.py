@@ -46,12 +46,13 @@ class Evaluate(keras.callbacks.Callback):
         save_path (str | None): save images with ground-truth and predicted cuboids here.
         tensorboard_dir (str | None): folder for the per-object TensorBoard scalars.
         guard (training.NaNGuard | None): skip evaluating once the loss diverged.
+        budget (training.TimeBudget | None): also evaluate when its budget ends the run.
         verbose (bool): print the summary.
         **metric_options: thresholds for :func:`eval.evaluator.evaluate_predictions`.
     """
 
     def __init__(self, reader, prediction_model, input_size, every=1, last_epoch=None, max_images=None,
-                 save_path=None, tensorboard_dir=None, guard=None, verbose=True, **metric_options):
+                 save_path=None, tensorboard_dir=None, guard=None, budget=None, verbose=True, **metric_options):
         super().__init__()
         if every < 1:
             raise ValueError(f"Evaluate: every must be >= 1, got {every}")
@@ -63,6 +64,7 @@ class Evaluate(keras.callbacks.Callback):
         self.save_path = save_path
         self.tensorboard_dir = tensorboard_dir
         self.guard = guard
+        self.budget = budget
         self.verbose = verbose
         self.metric_options = metric_options
         self.objects = evaluator.object_infos_from_reader(reader)
@@ -72,6 +74,8 @@ class Evaluate(keras.callbacks.Callback):
     def should_evaluate(self, epoch):
         """Whether to evaluate after the (0-based) ``epoch``."""
         number = epoch + 1
+        if self.budget is not None and self.budget.exhausted:
+            return True
         return number % self.every == 0 or (self.last_epoch is not None and number == self.last_epoch)
 
     def on_epoch_end(self, epoch, logs=None):

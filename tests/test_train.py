@@ -143,11 +143,16 @@ def test_epoch_dataset_batches_are_a_function_of_the_step(datasets):
 
     args = train.parse_args(["--input-size", INPUT_SIZE, "occlusion", datasets["occlusion"]])
     generator = generators.create_generator(args, train=True, input_size=128, seed=11)
+    size = generator.size()
+    assert size == 2
     dataset = train._epoch_dataset(generator, 0, 1, False, 10)
     resumed = train._epoch_dataset(generator, 3, 1, False, 10)
-    passes = len(generator)
-    assert passes == 2
     # Step 3 of the first run is step 0 of a run resumed at step 3: same pass, same image.
     np.testing.assert_array_equal(dataset[3][0]["image"], resumed[0][0]["image"])
-    orders = [dataset.batch_indices(step)[1][0] for step in range(2 * passes)]
-    assert sorted(orders[:passes]) == sorted(orders[passes:]) == list(range(generator.size()))
+    samples = [dataset.sample_indices(step)[0] for step in range(3 * size)]
+    assert [pass_index for pass_index, _ in samples] == [0, 0, 1, 1, 2, 2]
+    for pass_index in range(3):
+        assert sorted(image for p, image in samples if p == pass_index) == list(range(size))
+    # A batch larger than what is left of a pass runs on into the next one: always full.
+    generator.batch_size = 3
+    assert train._epoch_dataset(generator, 0, 1, False, 10).sample_indices(0)[2][0] == 1
