@@ -114,20 +114,23 @@ def anchors_for_shape(
     )
 
 
-def compute_iou(boxes, anchors):
+def compute_iou(boxes, anchors, dtype=np.float32):
     """Intersection over union of every box with every anchor.
 
     Args:
         boxes (np.ndarray): (N, 4) x1, y1, x2, y2.
         anchors (np.ndarray): (A, 4) x1, y1, x2, y2.
+        dtype (np.dtype): working precision. float32 (the default) halves the memory traffic
+            over ~50k anchors per sample; its ~1e-7 relative error is far below what could move
+            an anchor across the 0.4 / 0.5 thresholds except at exact ties.
 
     Returns:
-        np.ndarray: (N, A) float64.
+        np.ndarray: (N, A) IoU in ``dtype``.
     """
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    # Contiguous per-coordinate rows and in-place updates: this runs over ~50k anchors per
-    # sample, where temporaries and strided reads cost more than the arithmetic.
-    x1, y1, x2, y2 = np.asarray(anchors, dtype=np.float64).reshape(-1, 4).T.copy()
+    boxes = np.asarray(boxes, dtype=dtype).reshape(-1, 4)
+    # Contiguous per-coordinate rows and in-place updates: temporaries and strided reads cost
+    # more than the arithmetic here.
+    x1, y1, x2, y2 = np.asarray(anchors, dtype=dtype).reshape(-1, 4).T.copy()
     width = np.minimum(boxes[:, 2:3], x2)
     width -= np.maximum(boxes[:, 0:1], x1)
     np.clip(width, 0.0, None, out=width)
@@ -139,7 +142,7 @@ def compute_iou(boxes, anchors):
     box_area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     union = box_area[:, None] + (x2 - x1) * (y2 - y1)
     union -= intersection
-    np.maximum(union, np.finfo(np.float64).eps, out=union)
+    np.maximum(union, np.finfo(dtype).tiny, out=union)
     return np.divide(intersection, union, out=intersection)
 
 
@@ -220,7 +223,7 @@ def assign_anchors(iou, positive_iou=POSITIVE_IOU, negative_iou=NEGATIVE_IOU):
         (STATE_POSITIVE, STATE_NEGATIVE or STATE_IGNORE).
     """
     matched = np.argmax(iou, axis=0)
-    best_iou = iou[matched, np.arange(iou.shape[1])]
+    best_iou = iou.max(axis=0)
     states = np.full(iou.shape[1], STATE_IGNORE)
     states[best_iou >= positive_iou] = STATE_POSITIVE
     states[best_iou < negative_iou] = STATE_NEGATIVE

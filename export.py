@@ -90,74 +90,85 @@ def export_saved_model(prediction_model, output, batch_size=None):
     return output
 
 
-def frozen_graph_def(prediction_model, batch_size=1):
-    """The serving function as a GraphDef with every variable folded into a constant.
+def frozen_graph_def(saved_model):
+    """The serving signature of a SavedModel as a GraphDef with every variable a constant.
 
     Args:
-        prediction_model (keras.Model): the Keras prediction model.
-        batch_size (int): fixed batch size.
+        saved_model (str): a SavedModel directory from :func:`export_saved_model`.
 
     Returns:
         tuple: (graph_def, input tensor names, {output name: tensor name}).
     """
-    from tensorflow.python.framework.convert_to_constants import convert_variables_to_constants_v2
-
     import tensorflow as tf
+    from tensorflow.python.framework.convert_to_constants import (
+        convert_variables_to_constants_v2,
+    )
 
-    concrete = serving_function(prediction_model, batch_size).get_concrete_function()
+    signature = tf.saved_model.load(saved_model).signatures["serving_default"]
     # Functional While ops stay as they are: lowered to Switch/Merge, tf2onnx sees a cyclic graph.
-    frozen = convert_variables_to_constants_v2(concrete, lower_control_flow=False)
-    input_names = [tensor.name for tensor in frozen.inputs]
+    frozen = convert_variables_to_constants_v2(signature, lower_control_flow=False)
+    input_names = [tensor.name for tensor in frozen.inputs if tensor.dtype != tf.resource]
     # Graph outputs follow tf.nest's flattening of the output dict (sorted keys).
-    flat_keys = tf.nest.flatten({name: name for name in concrete.structured_outputs})
+    flat_keys = tf.nest.flatten({name: name for name in signature.structured_outputs})
     output_names = {name: tensor.name for name, tensor in zip(flat_keys, frozen.outputs)}
     return frozen.graph.as_graph_def(), input_names, output_names
 
 
-def export_onnx(prediction_model, output, batch_size=1, opset=ONNX_OPSET):
-    """Writes an ONNX model with inputs ``image``, ``camera_parameters`` and the named outputs.
+def _signature_input_names(saved_model):
+    """Graph tensor name -> signature input name (``image``, ``camera_parameters``)."""
+    import tensorflow as tf
+
+    signature = tf.saved_model.load(saved_model).signatures["serving_default"]
+    specs = signature.structured_input_signature[1]
+    return {f"{spec.name}:0": name for name, spec in specs.items()}
+
+
+def export_onnx(prediction_model, output, saved_model=None, opset=ONNX_OPSET):
+    """Writes an ONNX model (batch 1) with inputs ``image``, ``camera_parameters`` and the named outputs.
 
     Args:
         prediction_model (keras.Model): the Keras prediction model.
         output (str): the ``.onnx`` file.
-        batch_size (int): fixed batch size (1: what inference runs).
+        saved_model (str | None): a batch-1 SavedModel of the same model to convert (default: made
+            here in a temporary folder).
         opset (int): ONNX opset.
 
     Returns:
         str: ``output``.
     """
     tf2onnx = _require("tf2onnx", "onnx")
-    graph_def, input_names, output_names = frozen_graph_def(prediction_model, batch_size)
-    renames = {tensor: name for name, tensor in output_names.items()}
-    renames.update({name: name.split(":")[0] for name in input_names})
-    tf2onnx.convert.from_graph_def(
-        graph_def,
-        input_names=input_names,
-        output_names=list(output_names.values()),
-        opset=opset,
-        tensors_to_rename=renames,
-        output_path=output,
-    )
+    with _batch_one_saved_model(prediction_model, saved_model) as source:
+        graph_def, input_names, output_names = frozen_graph_def(source)
+        renames = {tensor: name for name, tensor in output_names.items()}
+        signature_inputs = _signature_input_names(source)
+        renames.update({name: signature_inputs.get(name, name.split(":")[0]) for name in input_names})
+        tf2onnx.convert.from_graph_def(
+            graph_def,
+            input_names=input_names,
+            output_names=list(output_names.values()),
+            opset=opset,
+            tensors_to_rename=renames,
+            output_path=output,
+        )
     return output
 
 
-def export_tflite(prediction_model, output, batch_size=1):
-    """Writes a TFLite model with a ``serving_default`` signature (NMS in the graph).
+def export_tflite(prediction_model, output, saved_model=None):
+    """Writes a TFLite model (batch 1) with a ``serving_default`` signature, NMS in the graph.
 
     Args:
         prediction_model (keras.Model): the Keras prediction model.
         output (str): the ``.tflite`` file.
-        batch_size (int): fixed batch size.
+        saved_model (str | None): a batch-1 SavedModel of the same model to convert.
 
     Returns:
         str: ``output``.
     """
     import tensorflow as tf
 
-    with tempfile.TemporaryDirectory() as scratch:
-        saved_model = export_saved_model(prediction_model, os.path.join(scratch, "saved_model"), batch_size)
-        converter = tf.lite.TFLiteConverter.from_saved_model(saved_model, signature_keys=["serving_default"])
-        # TensorFlow ops for anything without a TFLite builtin; NMS itself maps to a builtin.
+    with _batch_one_saved_model(prediction_model, saved_model) as source:
+        converter = tf.lite.TFLiteConverter.from_saved_model(source, signature_keys=["serving_default"])
+        # TensorFlow ops (Flex) for anything without a TFLite builtin.
         converter.target_spec.supported_ops = [tf.lite.OpsSet.TFLITE_BUILTINS, tf.lite.OpsSet.SELECT_TF_OPS]
         flatbuffer = converter.convert()
     with open(output, "wb") as file:
@@ -165,8 +176,8 @@ def export_tflite(prediction_model, output, batch_size=1):
     return output
 
 
-def export_openvino(prediction_model, output, batch_size=1):
-    """Writes an OpenVINO IR (``output`` .xml plus its .bin), converted from a SavedModel.
+def export_openvino(prediction_model, output, saved_model=None):
+    """Writes an OpenVINO IR (``output`` .xml plus its .bin, batch 1), converted from a SavedModel.
 
     OpenVINO reads the SavedModel's functional While loop (the padded NMS) directly; from the
     ONNX export it fails on the Loop node (openvino 2026.4: "loop body graph canonical inputs
@@ -175,18 +186,36 @@ def export_openvino(prediction_model, output, batch_size=1):
     Args:
         prediction_model (keras.Model): the Keras prediction model.
         output (str): the ``.xml`` file.
-        batch_size (int): fixed batch size.
+        saved_model (str | None): a batch-1 SavedModel of the same model to convert.
 
     Returns:
         str: ``output``.
     """
     openvino = _require("openvino")
-    with tempfile.TemporaryDirectory() as scratch:
-        saved_model = export_saved_model(prediction_model, os.path.join(scratch, "saved_model"), batch_size)
-        converted = openvino.convert_model(saved_model)
+    with _batch_one_saved_model(prediction_model, saved_model) as source:
+        converted = openvino.convert_model(source)
         # Weights stay f32: compressing them to f16 would cost the 1e-3 parity with Keras.
         openvino.save_model(converted, output, compress_to_fp16=False)
     return output
+
+
+class _batch_one_saved_model:
+    """The given batch-1 SavedModel, or a temporary one exported from the Keras model."""
+
+    def __init__(self, prediction_model, saved_model):
+        self.prediction_model = prediction_model
+        self.saved_model = saved_model
+        self._scratch = None
+
+    def __enter__(self):
+        if self.saved_model is not None:
+            return self.saved_model
+        self._scratch = tempfile.TemporaryDirectory()
+        return export_saved_model(self.prediction_model, os.path.join(self._scratch.name, "saved_model"), batch_size=1)
+
+    def __exit__(self, *exc_info):
+        if self._scratch is not None:
+            self._scratch.cleanup()
 
 
 EXPORTERS = {
@@ -210,13 +239,15 @@ def _require(*modules):
     return loaded[0]
 
 
-def export(prediction_model, export_format, output):
+def export(prediction_model, export_format, output, saved_model=None):
     """Exports in one of ``FORMATS``.
 
     Args:
         prediction_model (keras.Model): the Keras prediction model.
         export_format (str): one of ``FORMATS``.
         output (str): the file or directory to write.
+        saved_model (str | None): for tflite, onnx and openvino, an existing batch-1 SavedModel of
+            the same model to convert instead of exporting one (saves the trace).
 
     Returns:
         str: the written path.
@@ -225,9 +256,11 @@ def export(prediction_model, export_format, output):
         raise ValueError(f"unknown export format {export_format!r}; choose from {FORMATS}")
     parent = os.path.dirname(os.path.abspath(output))
     os.makedirs(parent, exist_ok=True)
-    if export_format == "saved_model" and os.path.exists(output):
-        shutil.rmtree(output)
-    return EXPORTERS[export_format](prediction_model, output)
+    if export_format == "saved_model":
+        if os.path.exists(output):
+            shutil.rmtree(output)
+        return export_saved_model(prediction_model, output)
+    return EXPORTERS[export_format](prediction_model, output, saved_model=saved_model)
 
 
 def parity_inputs(input_size, seed=0, image=None):

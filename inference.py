@@ -41,7 +41,12 @@ from tqdm import tqdm
 import geometry
 import runtime
 import visualization
-from generators.common import DEFAULT_TRANSLATION_SCALE, camera_parameters_vector, linemod_name, preprocess_image
+from generators.common import (
+    DEFAULT_TRANSLATION_SCALE,
+    camera_parameters_vector,
+    linemod_name,
+    preprocess_image,
+)
 from generators.object_models import load_models_info
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")

@@ -82,20 +82,24 @@ RECIPES = {
         "no_color_augmentation": True,
         "no_6dof_augmentation": True,
         "steps": 25,
-        "epochs": 16,
+        "epochs": 20,
+        "lr_schedule": "cosine",
     },
     # make demo: learn a small synthetic Occlusion-layout dataset within about 12 minutes.
     "cpu-demo": {
         "lr": 1e-3,
-        "warmup_steps": 100,
+        "warmup_steps": 25,
         "input_size": 256,
         "batch_size": 8,
         "no_freeze_bn": True,
         "bn_momentum": 0.9,
         "no_color_augmentation": True,
+        "no_6dof_augmentation": True,
         "steps": 25,
-        "epochs": 12,
+        "epochs": 14,
+        "lr_schedule": "cosine",
         "eval_every": 2,
+        "time_budget": 11.0,
     },
 }
 
@@ -165,6 +169,9 @@ def build_parser():
     add("--batch-size", type=int, default=DEFAULT_BATCH_SIZE, help="images per step (default: 1)")
     add("--lr", type=float, default=DEFAULT_LEARNING_RATE, help="Adam learning rate (default: 1e-4)")
     add("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up over this many steps (default: 0)")
+    add("--lr-schedule", choices=("plateau", "cosine"), default="plateau",
+        help="plateau: ReduceLROnPlateau on the mean point distance (the paper); cosine: half-cosine "
+             "decay to 1%% of --lr over the whole run after the warm-up (no plateau reduction)")
     add("--loss-weights", type=_loss_weights, default=dict(DEFAULT_LOSS_WEIGHTS),
         help="e.g. 'classification=1,regression=1,transformation=0.02' (the default)")
     add("--epochs", type=int, default=DEFAULT_EPOCHS, help="number of epochs (default: 500)")
@@ -443,7 +450,8 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
     monitors_state = resume_state.get("monitors", {})
     guard = training.NaNGuard()
     budget = training.TimeBudget(args.time_budget)
-    callbacks = [guard, budget, training.LinearWarmup(args.lr, args.warmup_steps)]
+    decay_steps = args.epochs * args.steps if args.lr_schedule == "cosine" else None
+    callbacks = [guard, budget, training.LinearWarmup(args.lr, args.warmup_steps, decay_steps)]
     if args.evaluation:
         callbacks.append(Evaluate(
             evaluation_generator,
@@ -471,10 +479,11 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
         monitor=PLATEAU_MONITOR, factor=PLATEAU_FACTOR, patience=PLATEAU_PATIENCE, verbose=1,
         mode="min", min_delta=PLATEAU_MIN_DELTA, cooldown=0, min_lr=PLATEAU_MIN_LR,
     )  # fmt: skip
-    callbacks += checkpoints + [plateau, training.FillMissingLogs(LOG_KEYS if args.evaluation else ())]
+    schedulers = [plateau] if args.lr_schedule == "plateau" else []
+    callbacks += checkpoints + schedulers + [training.FillMissingLogs(LOG_KEYS if args.evaluation else ())]
     if args.snapshots and chief:
         callbacks.append(training.LastCheckpoint(
-            args.snapshot_path, args.steps, guard=guard, monitors=checkpoints + [plateau],
+            args.snapshot_path, args.steps, guard=guard, monitors=checkpoints + schedulers,
             extra_state={"argv": getattr(args, "argv", None), "recipe": args.recipe, "seed": args.seed},
         ))  # fmt: skip
     if chief:

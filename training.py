@@ -183,28 +183,46 @@ class TimeBudget(keras.callbacks.Callback):
 
 
 class LinearWarmup(keras.callbacks.Callback):
-    """Ramps the learning rate linearly from ``target / steps`` to ``target`` over ``steps`` steps.
+    """Linear learning-rate warm-up, optionally followed by a cosine decay.
 
-    It reads the optimiser's step counter, so a resumed run continues the ramp where it was.
+    The rate ramps from ``target / warmup_steps`` to ``target`` over the first ``warmup_steps``
+    steps; with ``decay_steps`` it then follows a half cosine down to ``final_fraction · target``
+    at step ``decay_steps`` and stays there. It reads the optimiser's step counter, so a resumed run
+    continues the schedule where it was. Without ``decay_steps`` the rate is left alone after the
+    warm-up (ReduceLROnPlateau may change it).
 
     Args:
         target_learning_rate (float): the rate reached at the end of the ramp.
-        steps (int): ramp length in optimiser steps; 0 disables it.
+        steps (int): warm-up length in optimiser steps; 0 disables the ramp.
+        decay_steps (int | None): the step where the cosine reaches its floor.
+        final_fraction (float): the floor as a fraction of the target.
     """
 
-    def __init__(self, target_learning_rate, steps):
+    def __init__(self, target_learning_rate, steps, decay_steps=None, final_fraction=0.01):
         super().__init__()
         self.target_learning_rate = float(target_learning_rate)
         self.steps = int(steps)
+        self.decay_steps = None if not decay_steps else int(decay_steps)
+        self.final_fraction = float(final_fraction)
+
+    def learning_rate(self, step):
+        """The scheduled rate before optimiser step ``step`` (0-based), or None to leave it."""
+        if step < self.steps:
+            return self.target_learning_rate * (step + 1) / self.steps
+        if self.decay_steps is None:
+            return self.target_learning_rate if step == self.steps else None
+        progress = min(1.0, (step - self.steps) / max(1, self.decay_steps - self.steps))
+        cosine = 0.5 * (1.0 + math.cos(math.pi * progress))
+        return self.target_learning_rate * (self.final_fraction + (1.0 - self.final_fraction) * cosine)
 
     def on_train_batch_begin(self, batch, logs=None):
-        if self.steps <= 0:
-            return
-        step = _optimizer_iterations(self.model)
-        if step < self.steps:
-            self.model.optimizer.learning_rate = self.target_learning_rate * (step + 1) / self.steps
-        elif step == self.steps:
-            self.model.optimizer.learning_rate = self.target_learning_rate
+        rate = self.learning_rate(_optimizer_iterations(self.model))
+        if rate is not None:
+            self.model.optimizer.learning_rate = rate
+
+    def on_epoch_end(self, epoch, logs=None):
+        if logs is not None:
+            logs.setdefault("learning_rate", _learning_rate(self.model))
 
 
 def _nan_safe_improvement(callback, monitor_value, reference_value):

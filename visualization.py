@@ -42,7 +42,7 @@ def draw_text(image, text, origin, color):
 
 def draw_box(image, box, color, label_text=None, thickness=LINE_THICKNESS):
     """An axis-aligned x1, y1, x2, y2 box with an optional caption above it."""
-    x1, y1, x2, y2 = (int(round(v)) for v in box)
+    x1, y1, x2, y2 = (round(v) for v in box)
     cv2.rectangle(image, (x1, y1), (x2, y2), tuple(int(c) for c in color), thickness, cv2.LINE_AA)
     if label_text:
         draw_text(image, label_text, (x1, y1 - 2), color)
@@ -72,15 +72,15 @@ def draw_pose(image, R, t, K, corners_3d, color, label_text=None, thickness=LINE
     if t[2] <= 0:
         return image  # behind the camera: nothing meaningful to draw
     corners = project_points(corners_3d, rotation, t, K)
-    points = [tuple(int(round(v)) for v in corner) for corner in corners]
+    points = [tuple(round(v) for v in corner) for corner in corners]
     for start, end in CUBOID_EDGES:
         cv2.line(image, points[start], points[end], tuple(int(c) for c in color), thickness, cv2.LINE_AA)
     if axes_length:
         origin_and_tips = np.vstack([np.zeros(3), np.eye(3) * axes_length])
         axes = project_points(origin_and_tips, rotation, t, K)
-        origin = tuple(int(round(v)) for v in axes[0])
+        origin = tuple(round(v) for v in axes[0])
         for tip, axis_color in zip(axes[1:], AXIS_COLORS):
-            cv2.line(image, origin, tuple(int(round(v)) for v in tip), axis_color, thickness, cv2.LINE_AA)
+            cv2.line(image, origin, tuple(round(v) for v in tip), axis_color, thickness, cv2.LINE_AA)
     if label_text:
         top = corners[np.argmin(corners[:, 1])]
         draw_text(image, label_text, (top[0], top[1] - 2), color)
@@ -89,7 +89,7 @@ def draw_pose(image, R, t, K, corners_3d, color, label_text=None, thickness=LINE
 
 def draw_point(image, point, color, radius=4):
     """A filled dot with a dark outline (e.g. a 2D object centre)."""
-    center = tuple(int(round(v)) for v in point)
+    center = tuple(round(v) for v in point)
     cv2.circle(image, center, radius + 1, (0, 0, 0), cv2.FILLED, cv2.LINE_AA)
     cv2.circle(image, center, radius, tuple(int(c) for c in color), cv2.FILLED, cv2.LINE_AA)
     return image

@@ -12,8 +12,8 @@ Example:
     >>> augmenter(image, np.random.default_rng(0)).shape
     (32, 32, 3)
 """
-import numpy as np
 import imgaug.augmenters as iaa
+import numpy as np
 from imgaug.augmenters import pillike
 
 # Paper, Sec. 3.5: number of operations and strength drawn per image, both inclusive.

@@ -27,7 +27,11 @@ import anchors as anchor_lib
 import geometry
 from augmentor.color import ColorAugmenter
 from augmentor.six_dof import augment_6dof
-from generators.object_models import DEFAULT_NUM_MODEL_POINTS, load_ply, sample_model_points
+from generators.object_models import (
+    DEFAULT_NUM_MODEL_POINTS,
+    load_ply,
+    sample_model_points,
+)
 
 # 6D augmentation ranges (Bukschat & Vetter 2020, Sec. 3.5): rotation in degrees, image scale.
 ROTATION_RANGE_DEGREES = (0.0, 360.0)
@@ -71,7 +75,9 @@ def input_size_for_phi(phi):
     Returns:
         int: the square input size S.
     """
-    from model import PHI_PARAMETERS  # deferred: builds no graph, but keeps `import generators` light
+    from model import (
+        PHI_PARAMETERS,  # deferred: builds no graph, but keeps `import generators` light
+    )
 
     if phi not in PHI_PARAMETERS:
         raise ValueError(f"phi must be one of {sorted(PHI_PARAMETERS)}, got {phi!r}")
@@ -96,8 +102,8 @@ def resize_image(image, input_size):
     """
     height, width = image.shape[:2]
     image_scale = input_size / max(height, width)
-    resized_width = min(input_size, int(round(width * image_scale)))
-    resized_height = min(input_size, int(round(height * image_scale)))
+    resized_width = min(input_size, round(width * image_scale))
+    resized_height = min(input_size, round(height * image_scale))
     resized = cv2.resize(image, (resized_width, resized_height), interpolation=cv2.INTER_LINEAR)
     return resized, float(image_scale)
 

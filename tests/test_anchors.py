@@ -50,7 +50,8 @@ def test_iou_matches_reference_loop():
     corners = rng.uniform(0, 200, size=(40, 2))
     anchors = np.concatenate([corners, corners + rng.uniform(5, 80, size=(40, 2))], axis=1)
     expected = np.array([[_iou_reference(b, a) for a in anchors] for b in boxes])
-    np.testing.assert_allclose(anchor_lib.compute_iou(boxes, anchors), expected, atol=1e-12)
+    np.testing.assert_allclose(anchor_lib.compute_iou(boxes, anchors, dtype=np.float64), expected, atol=1e-12)
+    np.testing.assert_allclose(anchor_lib.compute_iou(boxes, anchors), expected, atol=1e-6)
 
 
 def test_hand_made_states():

@@ -127,7 +127,7 @@ def test_mask_values_survive_warp():
 def test_generator_drops_objects_that_leave_and_keeps_sample_when_all_leave(synthetic_occlusion, monkeypatch):
     generator = OcclusionGenerator(synthetic_occlusion, train=True, input_size=INPUT_SIZE, color_augmentation=False)
     original = generator.load_annotations(0)
-    import generators.common as common
+    from generators import common
 
     # Scale 0.7 about a far-away principal point pushes everything out: the sample stays as it was.
     def far_away(image, mask, rotations, translations, camera_matrix, angle, scale):

@@ -16,7 +16,12 @@ from scipy.spatial import cKDTree
 
 import synthesize
 from generators.bop import BOPGenerator
-from generators.common import DatasetError, Generator, camera_parameters_vector, preprocess_image
+from generators.common import (
+    DatasetError,
+    Generator,
+    camera_parameters_vector,
+    preprocess_image,
+)
 from generators.linemod import LinemodGenerator
 from generators.object_models import load_ply
 from generators.occlusion import OcclusionGenerator
@@ -39,7 +44,7 @@ def synthetic(tmp_path_factory):
     return root
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _vertices(model_path):
     return load_ply(model_path)["points"]
 
@@ -110,7 +115,7 @@ def _any_object(mask, annotations, k):
 def test_real_linemod_poses_fall_on_masks(lmo_sample, object_id):
     root = lmo_sample / "linemod_preprocessed"
     generator = LinemodGenerator(root, object_id, train=False, input_size=INPUT_SIZE)
-    listed = open(root / "data" / f"{object_id:02d}" / "test.txt").read().split()
+    listed = (root / "data" / f"{object_id:02d}" / "test.txt").read_text().split()
     assert generator.size() == len(listed) and generator.object_ids == [object_id]
     worst = _check_poses(generator, _linemod_mask, lambda i: root / "models" / f"obj_{i:02d}.ply", REAL_MIN_INSIDE)
     assert set(worst) == {object_id}
@@ -160,7 +165,7 @@ def test_bop_without_train_split_names_existing_folders(lmo_sample):
 def test_model_points_and_diameters_for_the_loss(lmo_sample):
     generator = OcclusionGenerator(lmo_sample / "linemod_preprocessed", train=False, input_size=INPUT_SIZE)
     assert generator.model_points_array().shape == (8, 500, 3)
-    info = yaml.safe_load(open(lmo_sample / "linemod_preprocessed" / "models" / "models_info.yml"))
+    info = yaml.safe_load((lmo_sample / "linemod_preprocessed" / "models" / "models_info.yml").read_text())
     for label, object_id in enumerate(generator.object_ids):
         assert generator.diameters[label] == pytest.approx(info[object_id]["diameter"])
         vertices = _vertices(str(lmo_sample / "linemod_preprocessed" / "models" / f"obj_{object_id:02d}.ply"))
@@ -177,9 +182,10 @@ def test_synthetic_linemod_read_back(synthetic, train):
     root = synthetic / "linemod"
     for object_id in (1, 5, 6):
         generator = LinemodGenerator(root, object_id, train=train, input_size=INPUT_SIZE)
-        assert generator.size() == len(open(root / "data" / f"{object_id:02d}" / ("train.txt" if train else "test.txt")).read().split())
+        split_file = root / "data" / f"{object_id:02d}" / ("train.txt" if train else "test.txt")
+        assert generator.size() == len(split_file.read_text().split())
         _check_poses(generator, _linemod_mask, lambda i: root / "models" / f"obj_{i:02d}.ply", SYNTHETIC_MIN_INSIDE)
-    catalog = json.load(open(root / "models" / "objects.json"))
+    catalog = json.loads((root / "models" / "objects.json").read_text())
     assert LinemodGenerator(root, 5, input_size=INPUT_SIZE).is_symmetric(0) == catalog["5"]["symmetric"]
     assert generator.class_names == [catalog["6"]["name"]]
 
@@ -187,7 +193,7 @@ def test_synthetic_linemod_read_back(synthetic, train):
 def test_synthetic_occlusion_read_back(synthetic):
     root = synthetic / "occlusion"
     generator = OcclusionGenerator(root, train=True, input_size=INPUT_SIZE)
-    catalog = json.load(open(root / "models" / "objects.json"))
+    catalog = json.loads((root / "models" / "objects.json").read_text())
     assert generator.class_names == [catalog[str(i)]["name"] for i in (1, 5, 6)]
     _check_poses(generator, _any_object, lambda i: root / "models" / f"obj_{i:02d}.ply", SYNTHETIC_MIN_INSIDE,
                  check_box=False)
@@ -297,7 +303,7 @@ def linemod_copy(synthetic, tmp_path):
 
 
 def _first_train_id(folder):
-    return int(open(folder / "train.txt").read().split()[0])
+    return int((folder / "train.txt").read_text().split()[0])
 
 
 def test_unknown_object_id_lists_available(linemod_copy):
@@ -323,9 +329,9 @@ def test_train_id_missing_on_disk(linemod_copy):
 
 
 def _edit_gt(folder, edit):
-    gt = yaml.safe_load(open(folder / "gt.yml"))
+    gt = yaml.safe_load((folder / "gt.yml").read_text())
     edit(gt[_first_train_id(folder)][0])
-    yaml.safe_dump(gt, open(folder / "gt.yml", "w"))
+    (folder / "gt.yml").write_text(yaml.safe_dump(gt))
 
 
 def test_gt_without_translation(linemod_copy):

@@ -15,7 +15,7 @@ import time
 for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(variable, "1")
 
-import cv2  # noqa: E402
+import cv2
 
 sys.path.insert(0, os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..")))
 
@@ -50,7 +50,6 @@ def main(argv=None):
                                        six_dof_augmentation=True, color_augmentation=True)
     generator.load_sample(0)  # warm-up: imports, caches
     times = []
-    parts = {}
     for repeat in range(args.repeats):
         generator.epoch = repeat
         for image_index in range(generator.size()):

@@ -1,0 +1,479 @@
+"""Runtime analysis in the layout of the paper's Table 5 and Figure 1, on the machine it runs on.
+
+For EfficientPose and the vanilla EfficientDet built by the same code
+(``build_EfficientPose(..., pose_heads=False)``) it times, per image:
+
+- preprocessing: ``inference.prepare_inputs`` (training's resize + pad and the camera vector) on a
+  decoded 640x480 RGB image (decoding the file is not timed);
+- network: ``Predictor.predict`` (backbone, BiFPN, heads and the in-graph NMS);
+- end to end: preprocessing + network + decoding the kept detections into poses
+  (``inference.valid_detections`` and the rotation matrices), i.e. image in, poses out.
+
+It reports the median with min and max over ``--runs`` timed runs after ``--warmup`` untimed ones,
+for single-object (1) and multi-object (8, Linemod-Occlusion's count) images, and the end-to-end
+time against the number of objects 1..8 (PNG plot and JSON).
+
+**How the object count is controlled.** A randomly initialised network has no real objects to
+find, so the count is set through the score threshold: (1) the batch-norm statistics are
+calibrated on the benchmark image (:func:`calibrate_batch_norm`; an untrained EfficientNet in
+inference mode shrinks activations to ~1e-10 and every score equals the class prior, so there is
+nothing to rank); (2) the prediction model runs once with threshold 0 and NMS returns its kept
+scores s_1 > s_2 > ...; (3) for k objects the threshold is set to (s_k + s_(k+1)) / 2. Greedy NMS
+keeps a box depending only on higher-scored boxes, so exactly the same k detections survive.
+The number of detections each timed run returns is recorded (``detections`` in the JSON) and
+checked. Layer sizes, not weight values, set the cost of the dense network, so calibrated random
+weights time like trained ones; a trained model can be given with ``--weights``.
+
+Example:
+    python benchmark.py --threads 2 --runs 30 --output benchmark_output
+    python benchmark.py --threads 2 --backend keras onnx openvino --output benchmark_output
+"""
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+import runtime
+
+# Linemod-Occlusion has 8 annotated objects: the paper's multi-object case.
+MULTI_OBJECT_COUNT = 8
+SINGLE_OBJECT_COUNT = 1
+IMAGE_HEIGHT, IMAGE_WIDTH = 480, 640
+# Linemod's camera (docs/CONVENTIONS.md; lmo_sample/README.md).
+LINEMOD_CAMERA = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+DEFAULT_NUM_CLASSES = 8
+DEFAULT_RUNS = 30
+DEFAULT_WARMUP = 5
+PAPER_TABLE5_NOTE = "paper (2080 Ti GPU, phi=0): EfficientPose/EfficientDet end-to-end 1.33, 8 vs 1 object 1.047"
+
+
+class CalibrationError(RuntimeError):
+    """The model's scores do not allow choosing a threshold that keeps exactly k detections."""
+
+
+# --------------------------------------------------------------------------------------------
+# Controlling the number of detections
+# --------------------------------------------------------------------------------------------
+
+
+def calibrate_batch_norm(training_model, image, camera_parameters):
+    """Sets every BatchNormalization's moving statistics to its batch statistics on one input.
+
+    One training-mode pass with momentum 0 (and dropout off, so that training and inference mode
+    compute the same function) makes inference mode reproduce that pass exactly: activations keep
+    their scale and scores vary from anchor to anchor, as in a trained network.
+
+    Args:
+        training_model (keras.Model): the training model (shares its layers with the prediction
+            model).
+        image (np.ndarray): (1, S, S, 3) preprocessed image.
+        camera_parameters (np.ndarray): (1, 6).
+    """
+    import keras
+
+    norms = [layer for layer in training_model.layers if isinstance(layer, keras.layers.BatchNormalization)]
+    dropouts = [layer for layer in training_model.layers if isinstance(layer, keras.layers.Dropout)]
+    momenta, rates = [layer.momentum for layer in norms], [layer.rate for layer in dropouts]
+    frozen = [layer.trainable for layer in norms]
+    try:
+        for layer in norms:
+            layer.momentum, layer.trainable = 0.0, True
+        for layer in dropouts:
+            layer.rate = 0.0
+        training_model([image, camera_parameters], training=True)
+    finally:
+        for layer, momentum, trainable in zip(norms, momenta, frozen):
+            layer.momentum, layer.trainable = momentum, trainable
+        for layer, rate in zip(dropouts, rates):
+            layer.rate = rate
+
+
+def threshold_for_count(kept_scores, count):
+    """The score threshold that keeps exactly the ``count`` best of NMS's kept detections.
+
+    Args:
+        kept_scores (np.ndarray): scores NMS kept at threshold 0, best first (padding < 0).
+        count (int): k.
+
+    Returns:
+        float: (s_k + s_(k+1)) / 2.
+
+    Raises:
+        CalibrationError: fewer than k + 1 kept scores, or s_k == s_(k+1).
+    """
+    scores = np.sort(np.asarray(kept_scores, np.float64)[np.asarray(kept_scores) >= 0])[::-1]
+    if len(scores) <= count:
+        raise CalibrationError(f"NMS kept {len(scores)} detections, need more than {count} to choose a threshold")
+    if scores[count - 1] <= scores[count]:
+        raise CalibrationError(f"scores {count} and {count + 1} tie ({scores[count]:.6g}): no threshold keeps exactly {count}")
+    return float(0.5 * (scores[count - 1] + scores[count]))
+
+
+def widest_gap_count(kept_scores, max_count):
+    """The k <= ``max_count`` whose threshold has the widest margin to its neighbouring scores.
+
+    Used by the export parity tests, so that float noise between runtimes cannot flip the set.
+
+    Args:
+        kept_scores (np.ndarray): scores NMS kept at threshold 0, best first.
+        max_count (int): the largest k considered.
+
+    Returns:
+        tuple[int, float]: k and the gap s_k - s_(k+1).
+    """
+    scores = np.sort(np.asarray(kept_scores, np.float64)[np.asarray(kept_scores) >= 0])[::-1]
+    gaps = scores[:max_count] - scores[1 : max_count + 1]
+    best = int(np.argmax(gaps))
+    return best + 1, float(gaps[best])
+
+
+class CountControlledModel:
+    """A Keras prediction model whose score threshold is set to keep exactly k detections.
+
+    Args:
+        training_model (keras.Model): for the batch-norm calibration (None: leave as is).
+        prediction_model (keras.Model): the model to control.
+        image (np.ndarray): (1, S, S, 3) preprocessed benchmark image.
+        camera_parameters (np.ndarray): (1, 6).
+        calibrate (bool): calibrate batch norm first (random weights need it).
+    """
+
+    def __init__(self, training_model, prediction_model, image, camera_parameters, calibrate=True):
+        if calibrate:
+            calibrate_batch_norm(training_model, image, camera_parameters)
+        self.model = prediction_model
+        runtime.set_score_threshold(prediction_model, 0.0)
+        outputs = runtime.KerasPredictor(prediction_model).predict(image, camera_parameters)
+        self.kept_scores = outputs["scores"][0]
+
+    def predictor_for(self, count):
+        """A fresh KerasPredictor that keeps ``count`` detections (the threshold is traced in)."""
+        runtime.set_score_threshold(self.model, threshold_for_count(self.kept_scores, count))
+        return runtime.KerasPredictor(self.model)
+
+    def export_for(self, count, backend, folder, threads=None):
+        """Exports the model with the threshold for ``count`` and opens it with ``backend``."""
+        import export
+
+        runtime.set_score_threshold(self.model, threshold_for_count(self.kept_scores, count))
+        path = os.path.join(folder, f"{backend}_{count}{export.DEFAULT_EXTENSIONS[backend]}")
+        export.export(self.model, backend, path)
+        return runtime.load_predictor(path, backend=backend, threads=threads)
+
+
+# --------------------------------------------------------------------------------------------
+# Timing
+# --------------------------------------------------------------------------------------------
+
+
+def time_pipeline(predictor, image_rgb, camera_matrix, runs, warmup, translation_scale=1000.0):
+    """Times preprocessing, network and end to end over ``warmup`` + ``runs`` runs.
+
+    Args:
+        predictor (runtime.Predictor): the model.
+        image_rgb (np.ndarray): (H, W, 3) RGB uint8, already decoded.
+        camera_matrix (np.ndarray): (3, 3).
+        runs (int): timed runs.
+        warmup (int): untimed runs before.
+        translation_scale (float): as in training.
+
+    Returns:
+        dict: per stage ``preprocessing``, ``network``, ``end_to_end`` lists of ms, and
+        ``detections`` (the number of poses each timed run returned).
+    """
+    from geometry import axis_angle_to_matrix
+    from inference import prepare_inputs, valid_detections
+
+    record = {"preprocessing": [], "network": [], "end_to_end": [], "detections": []}
+    for index in range(warmup + runs):
+        start = time.perf_counter()
+        image, camera = prepare_inputs(image_rgb, camera_matrix, predictor.input_size, translation_scale)
+        preprocessed = time.perf_counter()
+        outputs = predictor.predict(image, camera)
+        predicted = time.perf_counter()
+        detections = valid_detections(outputs)
+        if "rotations" in detections:
+            axis_angle_to_matrix(detections["rotations"])
+        finished = time.perf_counter()
+        if index >= warmup:
+            record["preprocessing"].append(1000.0 * (preprocessed - start))
+            record["network"].append(1000.0 * (predicted - preprocessed))
+            record["end_to_end"].append(1000.0 * (finished - start))
+            record["detections"].append(len(detections["scores"]))
+    return record
+
+
+def summarise(values):
+    """Median, min and max of a list of ms."""
+    values = np.asarray(values, np.float64)
+    return {"median": float(np.median(values)), "min": float(values.min()), "max": float(values.max())}
+
+
+def summarise_record(record):
+    """Per-stage summaries, FPS from the median end to end, and the detection counts."""
+    summary = {stage: summarise(record[stage]) for stage in ("preprocessing", "network", "end_to_end")}
+    summary["fps"] = 1000.0 / summary["end_to_end"]["median"]
+    summary["detections"] = sorted(set(record["detections"]))
+    summary["runs"] = len(record["end_to_end"])
+    return summary
+
+
+# --------------------------------------------------------------------------------------------
+# Machine description
+# --------------------------------------------------------------------------------------------
+
+
+def cpu_model():
+    """The CPU model name from /proc/cpuinfo (or platform's), and the usable core count."""
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as file:
+            for line in file:
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return name, cores
+
+
+def machine_description(threads):
+    """CPU (or GPU), cores, thread settings and library versions, as a dict."""
+    name, cores = cpu_model()
+    description = {
+        "cpu": name,
+        "usable_cores": cores,
+        "threads_requested": threads,
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "python": platform.python_version(),
+    }
+    try:
+        import tensorflow as tf
+
+        description["tensorflow"] = tf.__version__
+        description["tf_intra_op_threads"] = tf.config.threading.get_intra_op_parallelism_threads()
+        description["tf_inter_op_threads"] = tf.config.threading.get_inter_op_parallelism_threads()
+        description["gpus"] = [device.name for device in tf.config.list_physical_devices("GPU")]
+    except ImportError:
+        pass
+    for module in ("onnxruntime", "openvino"):
+        try:
+            description[module] = __import__(module).__version__
+        except ImportError:
+            pass
+    return description
+
+
+# --------------------------------------------------------------------------------------------
+# The benchmark
+# --------------------------------------------------------------------------------------------
+
+
+def benchmark_image(path=None, seed=0):
+    """A decoded 640x480 RGB image: ``path`` resized to 640x480, or reproducible noise."""
+    import cv2
+
+    if path is None:
+        return np.random.default_rng(seed).integers(0, 256, (IMAGE_HEIGHT, IMAGE_WIDTH, 3), dtype=np.uint8)
+    bgr = cv2.imread(path, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise SystemExit(f"--image {path}: unreadable image")
+    if bgr.shape[:2] != (IMAGE_HEIGHT, IMAGE_WIDTH):
+        bgr = cv2.resize(bgr, (IMAGE_WIDTH, IMAGE_HEIGHT), interpolation=cv2.INTER_LINEAR)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def build_controlled(args, pose_heads, image_rgb):
+    """(CountControlledModel, input size) for EfficientPose or the vanilla EfficientDet."""
+    import model as model_lib
+    from inference import prepare_inputs
+
+    weights = args.weights if pose_heads else None
+    training_model, prediction_model = model_lib.build_EfficientPose(
+        args.phi, args.num_classes, input_size=args.input_size, score_threshold=0.0, pose_heads=pose_heads,
+        weights=weights,
+    )
+    size = int(prediction_model.inputs[0].shape[1])
+    image, camera = prepare_inputs(image_rgb, LINEMOD_CAMERA, size, 1000.0)
+    controlled = CountControlledModel(training_model, prediction_model, image, camera, calibrate=weights is None)
+    return controlled
+
+
+def run_benchmark(args):
+    """All measurements, as a JSON-serialisable dict."""
+    image_rgb = benchmark_image(args.image)
+    results = {"machine": machine_description(args.threads), "settings": _settings(args), "runs": []}
+    models = {"EfficientPose": True, "EfficientDet": False}
+    with tempfile.TemporaryDirectory() as scratch:
+        for model_name, pose_heads in models.items():
+            if args.no_vanilla and not pose_heads:
+                continue
+            controlled = build_controlled(args, pose_heads, image_rgb)
+            for backend in args.backend:
+                counts = _counts_for(args, backend)
+                for count in counts:
+                    if backend == "keras":
+                        predictor = controlled.predictor_for(count)
+                    else:
+                        predictor = controlled.export_for(count, backend, scratch, args.threads)
+                    record = time_pipeline(predictor, image_rgb, LINEMOD_CAMERA, args.runs, args.warmup)
+                    if set(record["detections"]) != {count}:
+                        raise CalibrationError(
+                            f"{model_name} on {backend}: asked for {count} detections, runs returned {sorted(set(record['detections']))}"
+                        )
+                    entry = {"model": model_name, "backend": backend, "objects": count,
+                             "input_size": predictor.input_size, **summarise_record(record), "raw_ms": record}
+                    results["runs"].append(entry)
+                    _print_progress(entry)
+    results["table5"] = table5(results["runs"])
+    return results
+
+
+def _counts_for(args, backend):
+    if args.objects:
+        return args.objects
+    if backend == "keras":
+        return list(range(1, MULTI_OBJECT_COUNT + 1))
+    # Exported graphs have the threshold baked in: one export per count, so only Table 5's two.
+    return [SINGLE_OBJECT_COUNT, MULTI_OBJECT_COUNT]
+
+
+def _settings(args):
+    return {"phi": args.phi, "input_size": args.input_size, "num_classes": args.num_classes, "runs": args.runs,
+            "warmup": args.warmup, "image": args.image or f"random {IMAGE_WIDTH}x{IMAGE_HEIGHT}",
+            "backends": args.backend, "weights": args.weights}
+
+
+def _print_progress(entry):
+    e2e = entry["end_to_end"]
+    print(f"  {entry['model']:13s} {entry['backend']:11s} {entry['objects']} object(s): end to end "
+          f"{e2e['median']:.1f} ms [{e2e['min']:.1f}, {e2e['max']:.1f}], detections {entry['detections']}", flush=True)
+
+
+def _find(runs, model, backend, objects):
+    return next((r for r in runs if r["model"] == model and r["backend"] == backend and r["objects"] == objects), None)
+
+
+def table5(runs):
+    """Table 5 rows and the ratios the paper discusses, per backend."""
+    table = {}
+    for backend in sorted({r["backend"] for r in runs}):
+        pose_1 = _find(runs, "EfficientPose", backend, SINGLE_OBJECT_COUNT)
+        pose_8 = _find(runs, "EfficientPose", backend, MULTI_OBJECT_COUNT)
+        det_1 = _find(runs, "EfficientDet", backend, SINGLE_OBJECT_COUNT)
+        det_8 = _find(runs, "EfficientDet", backend, MULTI_OBJECT_COUNT)
+        ratios = {}
+        if pose_1 and det_1:
+            ratios["pose_over_vanilla_single"] = pose_1["end_to_end"]["median"] / det_1["end_to_end"]["median"]
+        if pose_8 and det_8:
+            ratios["pose_over_vanilla_multi"] = pose_8["end_to_end"]["median"] / det_8["end_to_end"]["median"]
+        if pose_1 and pose_8:
+            ratios["pose_multi_over_single"] = pose_8["end_to_end"]["median"] / pose_1["end_to_end"]["median"]
+        if pose_1:
+            ratios["preprocessing_share_single"] = pose_1["preprocessing"]["median"] / pose_1["end_to_end"]["median"]
+        table[backend] = {"ratios": ratios}
+    return table
+
+
+def format_table5(results):
+    """The printed Table 5: one block per backend."""
+    lines = []
+    for backend, block in results["table5"].items():
+        lines.append(f"\nTable 5 layout, backend {backend} (median [min, max] ms over {results['settings']['runs']} runs)")
+        lines.append(f"{'model':14s}{'objects':>8s}  {'preprocessing':>22s}  {'network':>24s}  {'end to end':>24s}  {'FPS':>6s}")
+        for model_name in ("EfficientPose", "EfficientDet"):
+            for count in (SINGLE_OBJECT_COUNT, MULTI_OBJECT_COUNT):
+                entry = _find(results["runs"], model_name, backend, count)
+                if entry is None:
+                    continue
+                cells = [f"{entry[s]['median']:7.1f} [{entry[s]['min']:6.1f},{entry[s]['max']:6.1f}]"
+                         for s in ("preprocessing", "network", "end_to_end")]
+                lines.append(f"{model_name:14s}{count:>8d}  {cells[0]:>22s}  {cells[1]:>24s}  {cells[2]:>24s}  {entry['fps']:6.1f}")
+        for name, value in block["ratios"].items():
+            lines.append(f"  {name}: {value:.3f}")
+    lines.append(PAPER_TABLE5_NOTE)
+    return "\n".join(lines)
+
+
+def save_plot(results, path):
+    """End to end (median, min-max bars) against the number of objects, one line per model/backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(6.4, 4.2))
+    series = sorted({(r["model"], r["backend"]) for r in results["runs"]})
+    for model_name, backend in series:
+        entries = sorted((r for r in results["runs"] if r["model"] == model_name and r["backend"] == backend),
+                         key=lambda r: r["objects"])
+        counts = [r["objects"] for r in entries]
+        medians = np.array([r["end_to_end"]["median"] for r in entries])
+        low = medians - np.array([r["end_to_end"]["min"] for r in entries])
+        high = np.array([r["end_to_end"]["max"] for r in entries]) - medians
+        axis.errorbar(counts, medians, yerr=[low, high], marker="o", capsize=3, label=f"{model_name} ({backend})")
+    machine = results["machine"]
+    axis.set_xlabel("objects per image")
+    axis.set_ylabel("end-to-end time per image [ms]")
+    axis.set_title(f"phi={results['settings']['phi']}, {machine['cpu'][:40]}, {machine['threads_requested'] or 'all'} threads",
+                   fontsize=9)
+    axis.set_xticks(range(1, MULTI_OBJECT_COUNT + 1))
+    axis.set_ylim(bottom=0)
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="See the module docstring for how the object count is controlled.")
+    parser.add_argument("--phi", type=int, default=0, help="φ (default: %(default)s)")
+    parser.add_argument("--input-size", type=int, help="network input side (default: φ's, 512 at φ=0)")
+    parser.add_argument("--num-classes", type=int, default=DEFAULT_NUM_CLASSES, help="classes (default: %(default)s, as Occlusion)")
+    parser.add_argument("--weights", help="trained EfficientPose weights (default: random, batch-norm calibrated)")
+    parser.add_argument("--image", help="benchmark image, resized to 640x480 (default: random 640x480 noise)")
+    parser.add_argument("--runs", type=int, default=DEFAULT_RUNS, help="timed runs (default: %(default)s)")
+    parser.add_argument("--warmup", type=int, default=DEFAULT_WARMUP, help="untimed runs first (default: %(default)s)")
+    parser.add_argument("--threads", type=int, help="CPU threads for every runtime (default: the runtime's choice)")
+    parser.add_argument("--backend", nargs="+", default=["keras"], choices=runtime.BACKENDS,
+                        help="runtimes to time; exports are made on the fly (default: keras)")
+    parser.add_argument("--objects", type=int, nargs="+",
+                        help="object counts (default: 1..8 for keras, 1 and 8 for exports)")
+    parser.add_argument("--no-vanilla", action="store_true", help="skip the vanilla EfficientDet")
+    parser.add_argument("--output", default="benchmark_output", help="folder for benchmark.json and the plot")
+    return parser
+
+
+def main(argv=None):
+    """Command-line entry point; prints the machine, Table 5 and the ratios; returns 0."""
+    args = build_parser().parse_args(argv)
+    if any(count < 1 or count > 99 for count in args.objects or []):
+        raise SystemExit("--objects: counts must be in 1..99")
+    runtime.configure_tensorflow_threads(args.threads)
+    machine = machine_description(args.threads)
+    print(f"CPU: {machine['cpu']} ({machine['usable_cores']} usable cores); threads: "
+          f"{args.threads or 'runtime default'} (TF intra {machine.get('tf_intra_op_threads')}, "
+          f"inter {machine.get('tf_inter_op_threads')}); GPUs: {machine.get('gpus') or 'none'}")
+    results = run_benchmark(args)
+    print(format_table5(results))
+    os.makedirs(args.output, exist_ok=True)
+    json_path = os.path.join(args.output, "benchmark.json")
+    with open(json_path, "w", encoding="utf-8") as file:
+        json.dump(results, file, indent=2)
+    plot_path = os.path.join(args.output, "runtime_vs_objects.png")
+    save_plot(results, plot_path)
+    print(f"\nwrote {json_path} and {plot_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,163 @@
+"""Every export format loads back and matches the Keras model; exported models run inference."""
+import json
+import pathlib
+
+import cv2
+import numpy as np
+import pytest
+
+import benchmark
+import export
+import inference
+import model as model_lib
+import runtime
+
+INPUT_SIZE = 128
+NUM_CLASSES = 3
+CAMERA_ARGUMENT = "572.4114,573.57043,325.2611,242.04899"
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    """A fresh φ=0 model, batch norm calibrated on a noise image, with its threshold in the
+    widest score gap among the first 8 kept detections (so float noise between runtimes cannot
+    change which detections pass), plus a batch-1 SavedModel shared by the converters."""
+    folder = tmp_path_factory.mktemp("export")
+    training_model, prediction_model = model_lib.build_EfficientPose(
+        0, NUM_CLASSES, input_size=INPUT_SIZE, score_threshold=0.0
+    )
+    image_rgb = benchmark.benchmark_image(seed=3)
+    image, camera = inference.prepare_inputs(image_rgb, benchmark.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
+    controlled = benchmark.CountControlledModel(training_model, prediction_model, image, camera)
+    count, gap = benchmark.widest_gap_count(controlled.kept_scores, 8)
+    runtime.set_score_threshold(prediction_model, benchmark.threshold_for_count(controlled.kept_scores, count))
+    shared = export.export_saved_model(prediction_model, str(folder / "batch1_saved_model"), batch_size=1)
+    return {
+        "model": prediction_model, "training_model": training_model, "image": image, "camera": camera,
+        "image_rgb": image_rgb, "count": count, "gap": gap, "folder": folder, "saved_model": shared,
+    }  # fmt: skip
+
+
+def _verify(calibrated, path, export_format):
+    report = export.verify(calibrated["model"], path, export_format, image=calibrated["image"][0])
+    assert report["detections"] == calibrated["count"] >= 1
+    for name, error in report["max_relative_error"].items():
+        assert error <= export.PARITY_RTOL, name
+    return report
+
+
+def test_saved_model_signature_names_and_parity(calibrated):
+    import tensorflow as tf
+
+    path = export.export(calibrated["model"], "saved_model", str(calibrated["folder"] / "saved_model"))
+    signature = tf.saved_model.load(path).signatures["serving_default"]
+    assert set(signature.structured_input_signature[1]) == {"image", "camera_parameters"}
+    assert set(signature.structured_outputs) == set(runtime.OUTPUT_NAMES)
+    _verify(calibrated, path, "saved_model")
+    # The batch size is free: two copies of the image give two copies of the detections.
+    predictor = runtime.load_predictor(path)
+    pair = predictor.predict(np.repeat(calibrated["image"], 2, axis=0), np.repeat(calibrated["camera"], 2, axis=0))
+    np.testing.assert_allclose(pair["translations"][0], pair["translations"][1], rtol=1e-5, atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def onnx_export(calibrated):
+    pytest.importorskip("tf2onnx", reason="tf2onnx not installed (pip install -e '.[deploy]')")
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[deploy]')")
+    return export.export(calibrated["model"], "onnx", str(calibrated["folder"] / "model.onnx"),
+                         saved_model=calibrated["saved_model"])
+
+
+@pytest.fixture(scope="module")
+def openvino_export(calibrated):
+    pytest.importorskip("openvino", reason="openvino not installed (pip install -e '.[deploy]')")
+    return export.export(calibrated["model"], "openvino", str(calibrated["folder"] / "model.xml"),
+                         saved_model=calibrated["saved_model"])
+
+
+def test_onnx_parity_with_nms_in_the_graph(calibrated, onnx_export):
+    onnx = pytest.importorskip("onnx", reason="onnx not installed (pip install -e '.[deploy]')")
+    path = onnx_export
+    graph = onnx.load(path).graph
+    assert [node.name for node in graph.input] == ["image", "camera_parameters"]
+    assert {node.name for node in graph.output} == set(runtime.OUTPUT_NAMES)
+    # The NMS is a loop inside the graph, not a post-processing step left to the caller.
+    assert "Loop" in {node.op_type for node in graph.node}
+    _verify(calibrated, path, "onnx")
+
+
+def test_openvino_parity(calibrated, openvino_export):
+    path = openvino_export
+    assert pathlib.Path(path).with_suffix(".bin").is_file()
+    _verify(calibrated, path, "openvino")
+
+
+def test_tflite_parity(calibrated):
+    path = export.export(calibrated["model"], "tflite", str(calibrated["folder"] / "model.tflite"),
+                         saved_model=calibrated["saved_model"])
+    _verify(calibrated, path, "tflite")
+
+
+def test_compare_outputs_rejects_differences():
+    rng = np.random.default_rng(0)
+    reference = {
+        "boxes": rng.uniform(0, 100, (1, 5, 4)), "scores": np.array([[0.9, 0.8, 0.7, -1, -1]]),
+        "labels": np.array([[0, 2, 1, -1, -1]]), "rotations": rng.normal(size=(1, 5, 3)),
+        "translations": rng.normal(size=(1, 5, 3)) * 100 + [0, 0, 1000],
+    }  # fmt: skip
+    swapped = {name: value.copy() for name, value in reference.items()}
+    for value in swapped.values():  # swapping two kept detections is still the same set
+        value[0, [0, 1]] = value[0, [1, 0]]
+    assert export.compare_outputs(reference, swapped)["detections"] == 3
+    shifted = {name: value.copy() for name, value in reference.items()}
+    shifted["translations"][0, 1, 2] *= 1.01  # 1 % of the depth: far above 1e-3 of the largest value
+    with pytest.raises(export.ExportError, match="translations"):
+        export.compare_outputs(reference, shifted)
+    fewer = {name: value.copy() for name, value in reference.items()}
+    fewer["labels"][0, 2] = -1
+    with pytest.raises(export.ExportError, match="keeps 3 detections, the export 2"):
+        export.compare_outputs(reference, fewer)
+
+
+def test_cli_exports_weights_and_inference_runs_the_exports(calibrated, onnx_export, openvino_export, tmp_path):
+    """export.main on a .weights.h5 + training_info.json, then inference.py on the SavedModel,
+    the ONNX file and the OpenVINO IR gives the Keras poses."""
+    snapshots = tmp_path / "snapshots"
+    snapshots.mkdir()
+    weights = snapshots / "phi_0_test_best.weights.h5"
+    calibrated["training_model"].save_weights(weights)
+    threshold = calibrated["model"].get_layer("filtered_detections").score_threshold
+    (snapshots / "training_info.json").write_text(json.dumps({
+        "phi": 0, "input_size": INPUT_SIZE, "num_classes": NUM_CLASSES, "class_names": ["a", "b", "c"],
+        "object_ids": [1, 5, 6], "symmetric": [False, False, True], "score_threshold": threshold,
+        "models_info_path": None, "translation_scale": 1000.0,
+    }))  # fmt: skip
+    exported = tmp_path / "exported" / "saved_model"
+    assert export.main(["--weights", str(weights), "--format", "saved_model", "--output", str(exported)]) == 0
+    assert (exported / "training_info.json").is_file()  # the metadata travels with the export
+
+    images = tmp_path / "images"
+    images.mkdir()
+    cv2.imwrite(str(images / "0001.png"), cv2.cvtColor(calibrated["image_rgb"], cv2.COLOR_RGB2BGR))
+    models = {"keras": str(weights), "saved_model": str(exported), "onnx": onnx_export, "openvino": openvino_export}
+    records = {}
+    for backend, path in models.items():
+        output = tmp_path / f"out_{backend}"
+        extra = [] if backend in ("keras", "saved_model") else ["--models-info", str(_models_info(tmp_path))]
+        inference.main(["--weights", path, "--input", str(images), "--camera", CAMERA_ARGUMENT,
+                        "--output", str(output), "--no-progress", *extra])
+        records[backend] = json.loads((output / inference.JSONL_NAME).read_text().splitlines()[0])
+    reference = records["keras"]
+    assert reference["num_detections"] == calibrated["count"]
+    for backend, record in records.items():
+        assert sorted(record["labels"]) == sorted(reference["labels"]), backend
+        np.testing.assert_allclose(sorted(np.ravel(record["translations"])), sorted(np.ravel(reference["translations"])),
+                                   rtol=1e-3, atol=1e-3 * np.abs(reference["translations"]).max())
+
+
+def _models_info(folder):
+    path = folder / "models_info.json"
+    box = {"diameter": 100.0, "min_x": -40.0, "min_y": -40.0, "min_z": -40.0, "size_x": 80.0, "size_y": 80.0,
+           "size_z": 80.0}
+    path.write_text(json.dumps({"1": box, "5": box, "6": box}))
+    return path

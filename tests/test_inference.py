@@ -1,0 +1,242 @@
+"""inference.py end to end on the real LM-O sample (both layouts), and the drawn cuboid."""
+import json
+import pathlib
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+import benchmark
+import inference
+import model as model_lib
+import runtime
+from generators.common import camera_parameters_vector, preprocess_image
+from geometry import cuboid_corners
+
+INPUT_SIZE = 128  # the smallest input φ=0 accepts; keeps the runs fast
+OBJECT_IDS = [1, 5, 6, 8, 9, 10, 11, 12]
+NUM_IMAGES = 20
+KEPT_ON_CALIBRATION_IMAGE = 3
+RECORD_KEYS = {
+    "image", "camera_matrix", "num_detections", "boxes", "scores", "labels", "class_names", "object_ids",
+    "rotation_matrices", "rotations", "translations",
+}
+
+
+def _linemod_dir(root):
+    return root / "linemod_preprocessed" / "data" / "02"
+
+
+def _bop_dir(root):
+    return root / "bop" / "test" / "000002"
+
+
+@pytest.fixture(scope="module")
+def fresh_model(lmo_sample, tmp_path_factory):
+    """A freshly initialised φ=0 model, batch norm calibrated on a real image so that scores
+    differ between anchors, with the threshold set to keep 3 detections on that image; saved as a
+    .keras prediction model and as .weights.h5 + training_info.json."""
+    folder = tmp_path_factory.mktemp("fresh_model")
+    training_model, prediction_model = model_lib.build_EfficientPose(
+        0, len(OBJECT_IDS), input_size=INPUT_SIZE, score_threshold=0.0
+    )
+    image_rgb = cv2.cvtColor(cv2.imread(str(_linemod_dir(lmo_sample) / "rgb" / "0003.png")), cv2.COLOR_BGR2RGB)
+    image, camera = inference.prepare_inputs(image_rgb, benchmark.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
+    controlled = benchmark.CountControlledModel(training_model, prediction_model, image, camera)
+    threshold = benchmark.threshold_for_count(controlled.kept_scores, KEPT_ON_CALIBRATION_IMAGE)
+    runtime.set_score_threshold(prediction_model, threshold)
+    keras_path = folder / "prediction.keras"
+    prediction_model.save(keras_path)
+    weights_dir = folder / "snapshots"
+    weights_dir.mkdir()
+    weights_path = weights_dir / "phi_0_occlusion_best_ADD(-S).weights.h5"
+    training_model.save_weights(weights_path)
+    info = {
+        "phi": 0, "input_size": INPUT_SIZE, "num_classes": len(OBJECT_IDS),
+        "class_names": ["ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher"],
+        "object_ids": OBJECT_IDS, "symmetric": [i in (10, 11) for i in OBJECT_IDS],
+        "models_info_path": str(lmo_sample / "bop" / "models" / "models_info.json"),
+        "translation_scale": 1000.0, "score_threshold": threshold,
+    }  # fmt: skip
+    (weights_dir / "training_info.json").write_text(json.dumps(info))
+    return {"keras": keras_path, "weights": weights_path, "threshold": threshold, "info": info}
+
+
+def _read_records(output):
+    return [json.loads(line) for line in (output / inference.JSONL_NAME).read_text().splitlines()]
+
+
+def _check_record(record, image_shape):
+    assert RECORD_KEYS <= set(record)
+    count = record["num_detections"]
+    for key in ("boxes", "scores", "labels", "class_names", "object_ids", "rotation_matrices", "rotations",
+                "translations"):
+        assert len(record[key]) == count, key
+    height, width = image_shape[:2]
+    for box, rotation_matrix, rotation, label, name, object_id in zip(
+        record["boxes"], record["rotation_matrices"], record["rotations"], record["labels"],
+        record["class_names"], record["object_ids"],
+    ):  # fmt: skip
+        x1, y1, x2, y2 = box
+        assert -1e-3 <= x1 <= x2 <= width and -1e-3 <= y1 <= y2 <= height
+        # The matrix and the axis-angle vector describe the same rotation (OpenCV as reference).
+        expected, _ = cv2.Rodrigues(np.asarray(rotation, np.float64))
+        np.testing.assert_allclose(rotation_matrix, expected, atol=1e-6)
+        assert object_id == OBJECT_IDS[label]
+        assert name == ["ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher"][label]
+
+
+def test_linemod_layout_with_keras_model(fresh_model, lmo_sample, tmp_path):
+    data = _linemod_dir(lmo_sample)
+    output = tmp_path / "out"
+    code = inference.main([
+        "--weights", str(fresh_model["keras"]), "--input", str(data / "rgb"), "--camera-file", str(data / "info.yml"),
+        "--models-info", str(lmo_sample / "linemod_preprocessed" / "models" / "models_info.yml"),
+        "--output", str(output), "--no-progress",
+    ])  # fmt: skip
+    assert code == 0
+    records = _read_records(output)
+    assert len(records) == NUM_IMAGES
+    assert [pathlib.Path(r["image"]).name for r in records] == sorted(p.name for p in (data / "rgb").iterdir())
+    for record in records:
+        original = cv2.imread(record["image"])
+        _check_record(record, original.shape)
+        annotated = cv2.imread(str(output / inference.ANNOTATED_DIR / pathlib.Path(record["image"]).name))
+        assert annotated is not None and annotated.shape == original.shape
+        # Something is drawn exactly when something was detected.
+        assert (np.abs(annotated.astype(int) - original).max() > 0) == (record["num_detections"] > 0)
+    calibration = next(r for r in records if pathlib.Path(r["image"]).name == "0003.png")
+    assert calibration["num_detections"] == KEPT_ON_CALIBRATION_IMAGE
+    np.testing.assert_allclose(calibration["camera_matrix"], benchmark.LINEMOD_CAMERA, atol=1e-6)
+
+
+def test_bop_layout_with_weights_and_training_info(fresh_model, lmo_sample, tmp_path, capsys):
+    scene = _bop_dir(lmo_sample)
+    images = tmp_path / "rgb"
+    shutil.copytree(scene / "rgb", images)
+    (images / "000999.png").write_bytes(b"not a png")  # unreadable: reported, skipped, counted
+    cameras = json.loads((scene / "scene_camera.json").read_text())
+    cameras["999"] = cameras["3"]
+    camera_file = tmp_path / "scene_camera.json"
+    camera_file.write_text(json.dumps(cameras))
+    output = tmp_path / "out"
+    code = inference.main([
+        "--weights", str(fresh_model["weights"]), "--input", str(images), "--camera-file", str(camera_file),
+        "--output", str(output), "--no-progress",
+    ])  # fmt: skip
+    assert code == 0
+    records = _read_records(output)
+    assert len(records) == NUM_IMAGES
+    assert all("000999" not in r["image"] for r in records)
+    captured = capsys.readouterr()
+    assert "000999.png" in captured.err and "skipped 1 unreadable" in captured.out
+    assert "FPS" in captured.out
+    for record in records:
+        _check_record(record, (480, 640))
+        assert (output / inference.ANNOTATED_DIR / pathlib.Path(record["image"]).name).is_file()
+    # Same weights and threshold as the .keras model: image 3 again keeps exactly 3 detections.
+    calibration = next(r for r in records if pathlib.Path(r["image"]).name == "000003.png")
+    assert calibration["num_detections"] == KEPT_ON_CALIBRATION_IMAGE
+
+
+def test_video_input_writes_a_video_and_one_record_per_frame(fresh_model, lmo_sample, tmp_path):
+    video = tmp_path / "clip.mp4"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (640, 480))
+    for name in ("0003.png", "0061.png", "0102.png"):
+        writer.write(cv2.imread(str(_linemod_dir(lmo_sample) / "rgb" / name)))
+    writer.release()
+    output = tmp_path / "out"
+    inference.main(["--weights", str(fresh_model["weights"]), "--input", str(video),
+                    "--camera", "572.4114,573.57043,325.2611,242.04899", "--output", str(output), "--no-progress"])
+    records = _read_records(output)
+    assert [r["frame"] for r in records] == [0, 1, 2]
+    capture = cv2.VideoCapture(str(output / "clip_annotated.mp4"))
+    assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+    capture.release()
+
+
+def test_missing_camera_fails_before_the_run(lmo_sample, tmp_path):
+    data = _linemod_dir(lmo_sample)
+    images = tmp_path / "rgb"
+    images.mkdir()
+    shutil.copy(data / "rgb" / "0003.png", images / "0004.png")  # id 4 is not in info.yml
+    output = tmp_path / "out"
+    common = ["--weights", str(tmp_path / "never_loaded.keras"), "--input", str(images), "--output", str(output)]
+    with pytest.raises(SystemExit, match="image id 4"):
+        inference.main(common + ["--camera-file", str(data / "info.yml")])
+    with pytest.raises(SystemExit, match="no camera intrinsics"):
+        inference.main(common)
+    assert not output.exists()
+
+
+def test_camera_sources(lmo_sample):
+    K = inference.parse_camera_argument("572.4114,573.57043,325.2611,242.04899")
+    np.testing.assert_allclose(K, benchmark.LINEMOD_CAMERA)
+    single = inference.load_camera_file(str(lmo_sample / "bop" / "camera.json"))
+    np.testing.assert_allclose(single.camera_for(None, "any"), benchmark.LINEMOD_CAMERA)
+    per_image = inference.load_camera_file(str(_linemod_dir(lmo_sample) / "info.yml"))
+    assert sorted(per_image.per_image)[:3] == [3, 61, 102]
+    assert inference.image_id_from_name("rgb/000770.png") == 770
+    with pytest.raises(inference.InferenceSetupError, match="fx,fy,cx,cy"):
+        inference.parse_camera_argument("572,573,325")
+
+
+def _ground_truth(lmo_sample, image_id):
+    data = _linemod_dir(lmo_sample)
+    entries = yaml.safe_load((data / "gt.yml").read_text())[image_id]
+    K = np.asarray(yaml.safe_load((data / "info.yml").read_text())[image_id]["cam_K"], np.float64).reshape(3, 3)
+    return entries, K
+
+
+def test_drawn_cuboid_matches_cv2_project_points(lmo_sample):
+    """The ground-truth poses given as predictions draw their cuboid corners where
+    cv2.projectPoints puts them; corners of a displaced pose stay undrawn."""
+    entries, K = _ground_truth(lmo_sample, 3)
+    catalog = inference.ObjectCatalog.from_models_info(
+        str(lmo_sample / "linemod_preprocessed" / "models" / "models_info.yml"))
+    labels = [OBJECT_IDS.index(e["obj_id"]) for e in entries]
+    rotations = []
+    for entry in entries:
+        # Orthonormalise (LM-O matrices are off by up to 1e-2) so both sides see the same rotation.
+        left, _, right = np.linalg.svd(np.asarray(entry["cam_R_m2c"], np.float64).reshape(3, 3))
+        rotations.append(cv2.Rodrigues(left @ right)[0].ravel())
+    detections = {
+        "boxes": np.zeros((len(entries), 4)), "scores": np.ones(len(entries)), "labels": np.asarray(labels),
+        "rotations": np.asarray(rotations), "translations": np.asarray([e["cam_t_m2c"] for e in entries], np.float64),
+    }  # fmt: skip
+    record = inference.detection_record("gt", detections, catalog, K)
+    canvas = inference.annotate(np.zeros((480, 640, 3), np.uint8), record, catalog)
+    info = yaml.safe_load((lmo_sample / "linemod_preprocessed" / "models" / "models_info.yml").read_text())
+    checked = 0
+    for entry, rotation in zip(entries, rotations):
+        corners = cuboid_corners(info[entry["obj_id"]])
+        translation = np.asarray(entry["cam_t_m2c"], np.float64)
+        projected, _ = cv2.projectPoints(corners, rotation, translation, K, None)
+        for x, y in projected.reshape(-1, 2):
+            if 1 <= x < 639 and 1 <= y < 479:
+                row, column = int(np.rint(y)), int(np.rint(x))
+                assert canvas[row - 1 : row + 2, column - 1 : column + 2].any(), (entry["obj_id"], x, y)
+                checked += 1
+    assert checked >= 40
+    # A negative control: the corners of a pose 40 cm further away fall on undrawn pixels for
+    # most corners (some may land on another object's lines).
+    misses, total = 0, 0
+    for entry, rotation in zip(entries, rotations):
+        corners = cuboid_corners(info[entry["obj_id"]])
+        displaced, _ = cv2.projectPoints(corners, rotation, np.asarray(entry["cam_t_m2c"]) + [0.0, 0.0, 400.0], K, None)
+        for x, y in displaced.reshape(-1, 2):
+            if 0 <= x < 640 and 0 <= y < 480:
+                total += 1
+                misses += not canvas[int(np.rint(y)), int(np.rint(x))].any()
+    assert total >= 40 and misses >= 0.5 * total
+
+
+def test_prepare_inputs_is_the_training_preprocessing():
+    image = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    batch, camera = inference.prepare_inputs(image, benchmark.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
+    expected, scale = preprocess_image(image, INPUT_SIZE)
+    np.testing.assert_array_equal(batch[0], expected)
+    np.testing.assert_array_equal(camera[0], camera_parameters_vector(benchmark.LINEMOD_CAMERA, scale, 1000.0))
+    assert scale == pytest.approx(INPUT_SIZE / 640)
