@@ -36,6 +36,9 @@ ONNX_OPSET = 17
 # Parity tolerance of an export against Keras: relative to the largest magnitude of each output
 # (so a near-zero component is not held to an impossible relative bound).
 PARITY_RTOL = 1e-3
+# Scores closer than this to the NMS threshold are not compared (float noise between runtimes is
+# ~1e-6 here; a trained model's scores rarely fall in such a band).
+SCORE_TIE_MARGIN = 1e-5
 DEFAULT_EXTENSIONS = {"saved_model": "", "tflite": ".tflite", "onnx": ".onnx", "openvino": ".xml"}
 
 
@@ -281,17 +284,20 @@ def parity_inputs(input_size, seed=0, image=None):
     return np.asarray(image, np.float32)[None], camera
 
 
-def compare_outputs(reference, candidate, rtol=PARITY_RTOL):
+def compare_outputs(reference, candidate, rtol=PARITY_RTOL, score_threshold=None, margin=SCORE_TIE_MARGIN):
     """Compares two prediction outputs: the same kept detections, geometry within ``rtol``.
 
-    Detections are matched by position after both are sorted by score (NMS returns them sorted);
-    two kept detections whose scores tie within float noise may swap, so each candidate detection
-    is matched to the reference detection of the same label with the closest box.
+    Two kept detections whose scores tie within float noise may come out in either order, so each
+    reference detection is matched to the export's detection of the same label with the closest
+    box. With ``score_threshold``, detections scoring within ``margin`` above it are left out on
+    both sides: float noise between runtimes may put them on either side of the threshold.
 
     Args:
         reference (dict[str, np.ndarray]): Keras outputs.
         candidate (dict[str, np.ndarray]): the export's outputs.
         rtol (float): error allowed relative to the largest magnitude of each output.
+        score_threshold (float | None): the NMS threshold both were run with.
+        margin (float): score band above the threshold that is not compared.
 
     Returns:
         dict: ``detections`` (kept count), ``max_relative_error`` per output.
@@ -302,6 +308,9 @@ def compare_outputs(reference, candidate, rtol=PARITY_RTOL):
     """
     kept_reference = reference["labels"][0] >= 0
     kept_candidate = candidate["labels"][0] >= 0
+    if score_threshold is not None:
+        kept_reference &= reference["scores"][0] >= score_threshold + margin
+        kept_candidate &= candidate["scores"][0] >= score_threshold + margin
     if kept_reference.sum() != kept_candidate.sum():
         raise ExportError(f"parity: Keras keeps {kept_reference.sum()} detections, the export {kept_candidate.sum()}")
     order = _match_detections(reference, candidate, kept_reference, kept_candidate)
@@ -351,7 +360,9 @@ def verify(prediction_model, path, export_format, threads=None, image=None):
     keras_predictor = runtime.KerasPredictor(prediction_model)
     exported = runtime.load_predictor(path, backend=export_format, threads=threads)
     image, camera = parity_inputs(keras_predictor.input_size, image=image)
-    return compare_outputs(keras_predictor.predict(image, camera), exported.predict(image, camera))
+    threshold = runtime.get_score_threshold(prediction_model)
+    return compare_outputs(keras_predictor.predict(image, camera), exported.predict(image, camera),
+                           score_threshold=threshold)
 
 
 def _parse_args(argv):
@@ -367,6 +378,7 @@ def _parse_args(argv):
     parser.add_argument("--score-threshold", type=float,
                         help="score threshold baked into the exported NMS (default: the model's)")
     parser.add_argument("--no-verify", action="store_true", help="skip the parity check against Keras")
+    parser.add_argument("--verify-image", help="image for the parity check (default: reproducible noise)")
     parser.add_argument("--threads", type=int, help="CPU threads for the parity check")
     return parser.parse_args(argv)
 
@@ -378,6 +390,20 @@ def _default_output(weights, export_format):
             stem = stem[: -len(suffix)]
             break
     return stem + ("_saved_model" if export_format == "saved_model" else "") + DEFAULT_EXTENSIONS[export_format]
+
+
+def _verify_image(path, prediction_model):
+    """The preprocessed ``--verify-image``, or None for the default noise image."""
+    if path is None:
+        return None
+    import cv2
+
+    from generators.common import preprocess_image
+
+    bgr = cv2.imread(path, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise SystemExit(f"--verify-image {path}: unreadable image")
+    return preprocess_image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), int(prediction_model.inputs[0].shape[1]))[0]
 
 
 def main(argv=None):
@@ -398,7 +424,8 @@ def main(argv=None):
         print(f"copied the training run's metadata to {copied}")
     if not args.no_verify:
         try:
-            report = verify(prediction_model, output, args.export_format, args.threads)
+            report = verify(prediction_model, output, args.export_format, args.threads,
+                            image=_verify_image(args.verify_image, prediction_model))
         except ExportError as error:
             print(f"export check FAILED: {error}", file=sys.stderr)
             return 1

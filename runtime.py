@@ -398,6 +398,20 @@ def _is_prediction_model(loaded):
     return set(DETECTION_OUTPUT_NAMES) <= (names | set(outputs))
 
 
+def _filter_layer(prediction_model):
+    from layers import FilterDetections
+
+    found = [layer for layer in prediction_model.layers if isinstance(layer, FilterDetections)]
+    if len(found) != 1:
+        raise ModelLoadError(f"expected one FilterDetections layer in the prediction model, found {len(found)}")
+    return found[0]
+
+
+def get_score_threshold(prediction_model):
+    """The FilterDetections score threshold of a Keras prediction model."""
+    return float(_filter_layer(prediction_model).score_threshold)
+
+
 def set_score_threshold(prediction_model, score_threshold):
     """Changes the FilterDetections score threshold of a Keras prediction model in place.
 
@@ -407,12 +421,7 @@ def set_score_threshold(prediction_model, score_threshold):
         prediction_model (keras.Model): model containing one ``FilterDetections`` layer.
         score_threshold (float): new threshold.
     """
-    from layers import FilterDetections
-
-    found = [layer for layer in prediction_model.layers if isinstance(layer, FilterDetections)]
-    if len(found) != 1:
-        raise ModelLoadError(f"expected one FilterDetections layer in the prediction model, found {len(found)}")
-    found[0].score_threshold = float(score_threshold)
+    _filter_layer(prediction_model).score_threshold = float(score_threshold)
 
 
 def find_training_info(weights_path):

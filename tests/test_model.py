@@ -110,9 +110,10 @@ def test_bifpn_original_wiring_option_same_count():
     image = np.random.default_rng(0).uniform(0, 255, (1, TINY, TINY, 3)).astype("float32")
     for layer in paper.layers:
         original.get_layer(layer.name).set_weights(layer.get_weights())
-    a = paper([image, CAMERA])["regression"]
-    b = original([image, CAMERA])["regression"]
-    assert not np.allclose(a, b)  # the wiring differs (top-down vs bottom-up P4..P6)
+    a = np.asarray(paper([image, CAMERA])["regression"])
+    b = np.asarray(original([image, CAMERA])["regression"])
+    # Same weights, different wiring (top-down vs bottom-up P4..P6): different outputs.
+    assert np.abs(a - b).max() > 1e-3 * np.abs(a).max()
 
 
 def test_prediction_model_consistent_with_training_model(tiny_models):

@@ -156,3 +156,16 @@ def test_epoch_dataset_batches_are_a_function_of_the_step(datasets):
     # A batch larger than what is left of a pass runs on into the next one: always full.
     generator.batch_size = 3
     assert train._epoch_dataset(generator, 0, 1, False, 10).sample_indices(0)[2][0] == 1
+
+
+def test_warmup_then_cosine_schedule_values():
+    schedule = training.LinearWarmup(1e-3, 10, decay_steps=110, final_fraction=0.01)
+    # Hand-computed: linear ramp (k + 1) / 10, then 1e-3 * (0.01 + 0.99 * (1 + cos(pi * p)) / 2).
+    assert schedule.learning_rate(0) == pytest.approx(1e-4)
+    assert schedule.learning_rate(9) == pytest.approx(1e-3)
+    assert schedule.learning_rate(10) == pytest.approx(1e-3)
+    assert schedule.learning_rate(60) == pytest.approx(1e-3 * (0.01 + 0.99 * 0.5))
+    assert schedule.learning_rate(110) == pytest.approx(1e-5)
+    assert schedule.learning_rate(500) == pytest.approx(1e-5)
+    plain = training.LinearWarmup(1e-3, 10)
+    assert plain.learning_rate(10) == pytest.approx(1e-3) and plain.learning_rate(11) is None
