@@ -472,6 +472,8 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
             os.path.join(args.snapshot_path, best_checkpoint_name(args, monitor)),
             monitor=monitor, mode="max", guard=guard,
             initial_best=monitors_state.get(monitor, {}).get("best"),
+            tie_breaker=PLATEAU_MONITOR,
+            initial_tie_best=monitors_state.get(monitor, {}).get("tie_best"),
             verbose=args.verbose > 0,
         ))  # fmt: skip
     plateau = training.PlateauScheduler(
@@ -586,6 +588,10 @@ def main(argv=None):
         training.check_writable_dir(args.validation_image_save_path, "--validation-image-save-path")
     resume_state = training.read_training_state(args.resume) if args.resume else None
 
+    if args.run_eagerly and args.strategy == "multi-worker":
+        # Keras cannot feed per-replica values to an eager step across workers.
+        print("note: --run-eagerly is ignored with --strategy multi-worker (graph mode only)")
+        args.run_eagerly = False
     strategy = make_strategy(args.strategy)
     chief = is_chief(strategy)
     _seed_everything(args)

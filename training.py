@@ -285,9 +285,13 @@ class BestCheckpoint(keras.callbacks.Callback):
         initial_best (float | None): best value of a resumed run.
         min_delta (float): the margin an improvement needs.
         verbose (int): print a line when saving.
+        tie_breaker (str | None): a log key, lower is better, that decides between equal values of
+            ``monitor`` (e.g. the mean point distance while ADD is still 0).
+        initial_tie_best (float | None): its best value of a resumed run.
     """
 
-    def __init__(self, filepath, monitor, mode="max", guard=None, initial_best=None, min_delta=0.0, verbose=1):
+    def __init__(self, filepath, monitor, mode="max", guard=None, initial_best=None, min_delta=0.0, verbose=1,
+                 tie_breaker=None, initial_tie_best=None):
         super().__init__()
         if mode not in ("max", "min"):
             raise ValueError(f"BestCheckpoint: mode must be 'max' or 'min', got {mode!r}")
@@ -301,6 +305,8 @@ class BestCheckpoint(keras.callbacks.Callback):
         # Signed as in Keras' MonitorCallback: an improvement is op(value - min_delta, best).
         self.min_delta = abs(min_delta) if mode == "max" else -abs(min_delta)
         self.verbose = verbose
+        self.tie_breaker = tie_breaker
+        self.tie_best = initial_tie_best
 
     def monitor_op(self, value, reference):
         return value > reference if self.mode == "max" else value < reference
@@ -308,17 +314,32 @@ class BestCheckpoint(keras.callbacks.Callback):
     def on_epoch_end(self, epoch, logs=None):
         if self.guard is not None and self.guard.diverged:
             return
-        current = (logs or {}).get(self.monitor)
-        if not _nan_safe_improvement(self, current, self.best):
+        logs = logs or {}
+        current = logs.get(self.monitor)
+        tie_value = logs.get(self.tie_breaker) if self.tie_breaker else None
+        if not (_nan_safe_improvement(self, current, self.best) or self._wins_tie(current, tie_value)):
             return
         folder, name = os.path.split(self.filepath)
         temporary = os.path.join(folder, ".tmp_" + name)
         self.model.save_weights(temporary, overwrite=True)
         os.replace(temporary, self.filepath)
         if self.verbose:
-            print(f"\nEpoch {epoch + 1}: {self.monitor} improved from {self.best} to {float(current):.4f}, "
-                  f"saved {self.filepath}", flush=True)
+            tie = f", {self.tie_breaker} {float(tie_value):.1f}" if tie_value is not None else ""
+            print(f"\nEpoch {epoch + 1}: best {self.monitor} so far ({float(current):.4f}{tie}, previous best "
+                  f"{self.best}), saved {self.filepath}", flush=True)
         self.best = float(current)
+        self.tie_best = None if tie_value is None or not math.isfinite(float(tie_value)) else float(tie_value)
+
+    def _wins_tie(self, current, tie_value):
+        if current is None or self.best is None or tie_value is None or not math.isfinite(float(tie_value)):
+            return False
+        if float(current) != float(self.best):
+            return False
+        return self.tie_best is None or float(tie_value) < self.tie_best
+
+    def state(self):
+        """The values to restore on resume."""
+        return {"best": self.best, "tie_best": self.tie_best}
 
 
 class LastCheckpoint(keras.callbacks.Callback):

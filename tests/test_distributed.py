@@ -76,6 +76,7 @@ def _free_ports(count):
     return ports
 
 
+@pytest.mark.large  # graph mode only: each worker traces the train step (about 2 minutes in all)
 def test_multi_worker_strategy_trains_two_steps_with_two_processes(dataset, tmp_path):
     ports = _free_ports(2)
     cluster = {"worker": [f"127.0.0.1:{port}" for port in ports]}

@@ -169,3 +169,24 @@ def test_warmup_then_cosine_schedule_values():
     assert schedule.learning_rate(500) == pytest.approx(1e-5)
     plain = training.LinearWarmup(1e-3, 10)
     assert plain.learning_rate(10) == pytest.approx(1e-3) and plain.learning_rate(11) is None
+
+
+def test_best_checkpoint_breaks_ties_on_the_point_distance(tmp_path):
+    import keras
+
+    model = keras.Sequential([keras.Input((2,)), keras.layers.Dense(1)])
+    path = tmp_path / "best.weights.h5"
+    checkpoint = training.BestCheckpoint(str(path), "ADD", tie_breaker="distance", verbose=0)
+    checkpoint.set_model(model)
+    saved = []
+    for epoch, (add, distance) in enumerate([(0.0, 90.0), (0.0, 95.0), (0.0, 60.0), (float("nan"), 1.0),
+                                             (0.2, 80.0), (0.1, 10.0)]):
+        before = (path.stat().st_ino, path.stat().st_mtime_ns) if path.exists() else None
+        model.layers[0].kernel.assign(np.full((2, 1), float(epoch)))
+        checkpoint.on_epoch_end(epoch, {"ADD": add, "distance": distance})
+        if path.exists() and (path.stat().st_ino, path.stat().st_mtime_ns) != before:
+            saved.append(epoch)
+    assert saved == [0, 2, 4]
+    model.load_weights(path)
+    assert float(model.layers[0].kernel.numpy()[0, 0]) == 4.0
+    assert checkpoint.state() == {"best": 0.2, "tie_best": 80.0}
