@@ -304,7 +304,7 @@ class FilterDetections(keras.layers.Layer):
     1. Treat every (anchor, class) pair as a candidate with that class's score, and keep the
        ``pre_nms_top_k`` best (one ``top_k`` over A·C scores). This matches per-class filtering
        whenever fewer than ``pre_nms_top_k`` pairs pass ``score_threshold``.
-    2. Make NMS class-aware by shifting each candidate box by ``label · (max coordinate + 1)``, so
+    2. Make NMS class-aware by shifting each candidate box by ``label · (coordinate span + 1)``, so
        boxes of different classes never overlap, then run one
        ``tf.image.non_max_suppression_padded`` over the batch.
     3. Gather boxes, scores, labels, rotations and translations of the survivors; padded slots
@@ -350,7 +350,8 @@ class FilterDetections(keras.layers.Layer):
         candidate_labels = candidate_index % num_classes
         candidate_boxes = ops.take_along_axis(boxes, anchor_index[..., None], axis=1)
 
-        offset = ops.max(candidate_boxes) + 1.0
+        # Wider than the span of all coordinates, so shifted boxes of two classes never touch.
+        offset = ops.max(candidate_boxes) - ops.min(candidate_boxes) + 1.0
         shifted = candidate_boxes + ops.cast(candidate_labels, boxes.dtype)[..., None] * offset
         # tf.image NMS is the only batched, padded NMS; keras.ops has none.
         selected, num_valid = tf.image.non_max_suppression_padded(
