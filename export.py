@@ -100,30 +100,28 @@ def frozen_graph_def(saved_model):
         saved_model (str): a SavedModel directory from :func:`export_saved_model`.
 
     Returns:
-        tuple: (graph_def, input tensor names, {output name: tensor name}).
+        tuple: (graph_def, {graph input tensor name: signature input name},
+        {output name: graph output tensor name}).
     """
     import tensorflow as tf
     from tensorflow.python.framework.convert_to_constants import (
         convert_variables_to_constants_v2,
     )
 
-    signature = tf.saved_model.load(saved_model).signatures["serving_default"]
+    loaded = tf.saved_model.load(saved_model)  # keeps the signature's variables alive
+    signature = loaded.signatures["serving_default"]
     # Functional While ops stay as they are: lowered to Switch/Merge, tf2onnx sees a cyclic graph.
     frozen = convert_variables_to_constants_v2(signature, lower_control_flow=False)
-    input_names = [tensor.name for tensor in frozen.inputs if tensor.dtype != tf.resource]
+    specs = signature.structured_input_signature[1]
+    spec_names = {f"{spec.name}:0": name for name, spec in specs.items()}
+    inputs = {tensor.name: spec_names.get(tensor.name, tensor.name.split(":")[0])
+              for tensor in frozen.inputs if tensor.dtype != tf.resource}
     # Graph outputs follow tf.nest's flattening of the output dict (sorted keys).
     flat_keys = tf.nest.flatten({name: name for name in signature.structured_outputs})
     output_names = {name: tensor.name for name, tensor in zip(flat_keys, frozen.outputs)}
-    return frozen.graph.as_graph_def(), input_names, output_names
-
-
-def _signature_input_names(saved_model):
-    """Graph tensor name -> signature input name (``image``, ``camera_parameters``)."""
-    import tensorflow as tf
-
-    signature = tf.saved_model.load(saved_model).signatures["serving_default"]
-    specs = signature.structured_input_signature[1]
-    return {f"{spec.name}:0": name for name, spec in specs.items()}
+    graph_def = frozen.graph.as_graph_def()
+    del loaded
+    return graph_def, inputs, output_names
 
 
 def export_onnx(prediction_model, output, saved_model=None, opset=ONNX_OPSET):
@@ -141,13 +139,12 @@ def export_onnx(prediction_model, output, saved_model=None, opset=ONNX_OPSET):
     """
     tf2onnx = _require("tf2onnx", "onnx")
     with _batch_one_saved_model(prediction_model, saved_model) as source:
-        graph_def, input_names, output_names = frozen_graph_def(source)
+        graph_def, inputs, output_names = frozen_graph_def(source)
         renames = {tensor: name for name, tensor in output_names.items()}
-        signature_inputs = _signature_input_names(source)
-        renames.update({name: signature_inputs.get(name, name.split(":")[0]) for name in input_names})
+        renames.update(inputs)
         tf2onnx.convert.from_graph_def(
             graph_def,
-            input_names=input_names,
+            input_names=list(inputs),
             output_names=list(output_names.values()),
             opset=opset,
             tensors_to_rename=renames,

@@ -282,7 +282,7 @@ def valid_detections(outputs, index=0, score_threshold=None):
     return {name: np.asarray(value[index])[keep] for name, value in outputs.items()}
 
 
-def detection_record(image_name, detections, catalog, camera_matrix, frame_index=None):
+def detection_record(image_name, detections, catalog, camera_matrix, frame_index=None, image_size=None):
     """One JSON-lines record: an image and everything detected in it.
 
     Keys: ``image`` (path or video frame name), ``frame`` (index, video only),
@@ -297,11 +297,17 @@ def detection_record(image_name, detections, catalog, camera_matrix, frame_index
         catalog (ObjectCatalog): names and ids per label.
         camera_matrix (np.ndarray): (3, 3).
         frame_index (int | None): frame number of a video or camera.
+        image_size (tuple[int, int] | None): (height, width) of the original image; boxes are
+            clipped to it (the network clips them to its padded square input only).
 
     Returns:
         dict: JSON-serialisable.
     """
     labels = [int(label) for label in detections["labels"]]
+    boxes = np.asarray(detections["boxes"], np.float64).reshape(-1, 4)
+    if image_size is not None:
+        height, width = image_size
+        boxes = np.clip(boxes, 0.0, [width, height, width, height])
     rotations = np.asarray(detections.get("rotations", np.zeros((len(labels), 3))), np.float64)
     record = {"image": image_name}
     if frame_index is not None:
@@ -309,7 +315,7 @@ def detection_record(image_name, detections, catalog, camera_matrix, frame_index
     record.update({
         "camera_matrix": np.asarray(camera_matrix, np.float64).tolist(),
         "num_detections": len(labels),
-        "boxes": np.asarray(detections["boxes"], np.float64).tolist(),
+        "boxes": boxes.tolist(),
         "scores": [float(score) for score in detections["scores"]],
         "labels": labels,
         "class_names": [catalog.name(label) for label in labels],
@@ -522,7 +528,7 @@ def run(predictor, frames, cameras, catalog, output_dir, translation_scale, scor
             outputs = predictor.predict(image, camera)
             predicted = time.perf_counter()
             detections = valid_detections(outputs, 0, score_threshold)
-            record = detection_record(name, detections, catalog, camera_matrix, frame_index)
+            record = detection_record(name, detections, catalog, camera_matrix, frame_index, image_rgb.shape[:2])
             timings.add(preprocessed - start, predicted - preprocessed, time.perf_counter() - start)
             num_detections += record["num_detections"]
             jsonl.write(json.dumps(record) + "\n")

@@ -90,36 +90,6 @@ class wBiFPNAdd(keras.layers.Layer):  # noqa: N801 (the original's name, kept fo
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
-class FastGroupNormalization(keras.layers.GroupNormalization):
-    """``keras.layers.GroupNormalization`` with a cheaper channels-last inference path.
-
-    Same weights, config and maths (per-group mean and variance over space and the group's
-    channels, then gamma and beta per channel). Keras' generic implementation broadcasts through
-    several 5D temporaries; this folds normalisation, gamma and beta into one multiply-add per
-    element, which halves the layer's time on CPU (it dominates the pose subnets' cost).
-    Other axes fall back to the Keras implementation.
-    """
-
-    def call(self, inputs):
-        rank = len(inputs.shape)
-        if self.axis not in (-1, rank - 1) or rank < 3 or inputs.shape[-1] is None:
-            return super().call(inputs)
-        channels = inputs.shape[-1]
-        group_size = channels // self.groups
-        shape = ops.shape(inputs)
-        grouped = ops.reshape(inputs, (shape[0], -1, self.groups, group_size))
-        mean = ops.mean(grouped, axis=(1, 3), keepdims=True)
-        variance = ops.mean(ops.square(grouped - mean), axis=(1, 3), keepdims=True)
-        scale = ops.rsqrt(variance + self.epsilon)
-        if self.scale:
-            scale = scale * ops.reshape(ops.cast(self.gamma, inputs.dtype), (1, 1, self.groups, group_size))
-        shift = -mean * scale
-        if self.center:
-            shift = shift + ops.reshape(ops.cast(self.beta, inputs.dtype), (1, 1, self.groups, group_size))
-        return ops.reshape(grouped * scale + shift, shape)
-
-
-@keras.saving.register_keras_serializable(package=PACKAGE)
 class RegressBoxes(keras.layers.Layer):
     """Decodes keras-retinanet box deltas into x1, y1, x2, y2 boxes in input pixels.
 

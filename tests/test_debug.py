@@ -24,6 +24,7 @@ def test_debug_overlay_sits_on_the_objects(lmo_sample, tmp_path):
     union = np.zeros(drawn.shape, bool)
     for k in range(8):
         union |= cv2.imread(str(root / "test" / "000002" / "mask" / f"000003_{k:06d}.png"), 0) > 0
-    near_objects = cv2.dilate(union.astype(np.uint8), np.ones((61, 61), np.uint8)) > 0
+    # Within 40 px: cuboid corners stick out of the silhouettes and captions sit above them.
+    near_objects = cv2.dilate(union.astype(np.uint8), np.ones((81, 81), np.uint8)) > 0
     assert drawn.sum() > 1000
     assert drawn[near_objects].sum() / drawn.sum() > 0.95

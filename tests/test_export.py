@@ -21,7 +21,8 @@ CAMERA_ARGUMENT = "572.4114,573.57043,325.2611,242.04899"
 def calibrated(tmp_path_factory):
     """A fresh φ=0 model, batch norm calibrated on a noise image, with its threshold in the
     widest score gap among the first 8 kept detections (so float noise between runtimes cannot
-    change which detections pass), plus a batch-1 SavedModel shared by the converters."""
+    change which detections pass); its Keras outputs on that image, the image as a PNG, and a
+    batch-1 SavedModel shared by the converters."""
     folder = tmp_path_factory.mktemp("export")
     training_model, prediction_model = model_lib.build_EfficientPose(
         0, NUM_CLASSES, input_size=INPUT_SIZE, score_threshold=0.0
@@ -30,32 +31,61 @@ def calibrated(tmp_path_factory):
     image, camera = inference.prepare_inputs(image_rgb, benchmark.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
     controlled = benchmark.CountControlledModel(training_model, prediction_model, image, camera)
     count, gap = benchmark.widest_gap_count(controlled.kept_scores, 8)
-    runtime.set_score_threshold(prediction_model, benchmark.threshold_for_count(controlled.kept_scores, count))
+    threshold = benchmark.threshold_for_count(controlled.kept_scores, count)
+    runtime.set_score_threshold(prediction_model, threshold)
+    reference = runtime.KerasPredictor(prediction_model).predict(image, camera)
+    assert int((reference["labels"][0] >= 0).sum()) == count
+    images = folder / "images"
+    images.mkdir()
+    cv2.imwrite(str(images / "0001.png"), cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR))  # lossless
     shared = export.export_saved_model(prediction_model, str(folder / "batch1_saved_model"), batch_size=1)
     return {
         "model": prediction_model, "training_model": training_model, "image": image, "camera": camera,
-        "image_rgb": image_rgb, "count": count, "gap": gap, "folder": folder, "saved_model": shared,
+        "count": count, "gap": gap, "threshold": threshold, "reference": reference, "folder": folder,
+        "images": images, "saved_model": shared,
     }  # fmt: skip
 
 
-def _verify(calibrated, path, export_format):
-    report = export.verify(calibrated["model"], path, export_format, image=calibrated["image"][0])
+def _check_parity(calibrated, path, backend):
+    outputs = runtime.load_predictor(path, backend=backend).predict(calibrated["image"], calibrated["camera"])
+    report = export.compare_outputs(calibrated["reference"], outputs, score_threshold=calibrated["threshold"])
     assert report["detections"] == calibrated["count"] >= 1
     for name, error in report["max_relative_error"].items():
         assert error <= export.PARITY_RTOL, name
-    return report
+    return outputs
 
 
-def test_saved_model_signature_names_and_parity(calibrated):
+@pytest.fixture(scope="module")
+def saved_model_export(calibrated):
+    """export.py's command line on a .weights.h5 with its training_info.json (parity checked by
+    export.py itself on the calibration image)."""
+    snapshots = calibrated["folder"] / "snapshots"
+    snapshots.mkdir()
+    weights = snapshots / "phi_0_test_best.weights.h5"
+    calibrated["training_model"].save_weights(weights)
+    (snapshots / "training_info.json").write_text(json.dumps({
+        "phi": 0, "input_size": INPUT_SIZE, "num_classes": NUM_CLASSES, "class_names": ["a", "b", "c"],
+        "object_ids": [1, 5, 6], "symmetric": [False, False, True], "score_threshold": calibrated["threshold"],
+        "models_info_path": None, "translation_scale": 1000.0,
+    }))  # fmt: skip
+    output = calibrated["folder"] / "exported" / "saved_model"
+    code = export.main(["--weights", str(weights), "--format", "saved_model", "--output", str(output),
+                        "--verify-image", str(calibrated["images"] / "0001.png")])
+    assert code == 0
+    return str(output)
+
+
+def test_saved_model_signature_names_and_parity(calibrated, saved_model_export):
     import tensorflow as tf
 
-    path = export.export(calibrated["model"], "saved_model", str(calibrated["folder"] / "saved_model"))
-    signature = tf.saved_model.load(path).signatures["serving_default"]
+    path = pathlib.Path(saved_model_export)
+    assert (path / "training_info.json").is_file()  # the metadata travels with the export
+    signature = tf.saved_model.load(str(path)).signatures["serving_default"]
     assert set(signature.structured_input_signature[1]) == {"image", "camera_parameters"}
     assert set(signature.structured_outputs) == set(runtime.OUTPUT_NAMES)
-    _verify(calibrated, path, "saved_model")
+    _check_parity(calibrated, str(path), "saved_model")
     # The batch size is free: two copies of the image give two copies of the detections.
-    predictor = runtime.load_predictor(path)
+    predictor = runtime.load_predictor(str(path))
     pair = predictor.predict(np.repeat(calibrated["image"], 2, axis=0), np.repeat(calibrated["camera"], 2, axis=0))
     np.testing.assert_allclose(pair["translations"][0], pair["translations"][1], rtol=1e-5, atol=1e-5)
 
@@ -83,19 +113,19 @@ def test_onnx_parity_with_nms_in_the_graph(calibrated, onnx_export):
     assert {node.name for node in graph.output} == set(runtime.OUTPUT_NAMES)
     # The NMS is a loop inside the graph, not a post-processing step left to the caller.
     assert "Loop" in {node.op_type for node in graph.node}
-    _verify(calibrated, path, "onnx")
+    _check_parity(calibrated, path, "onnx")
 
 
 def test_openvino_parity(calibrated, openvino_export):
     path = openvino_export
     assert pathlib.Path(path).with_suffix(".bin").is_file()
-    _verify(calibrated, path, "openvino")
+    _check_parity(calibrated, path, "openvino")
 
 
 def test_tflite_parity(calibrated):
     path = export.export(calibrated["model"], "tflite", str(calibrated["folder"] / "model.tflite"),
                          saved_model=calibrated["saved_model"])
-    _verify(calibrated, path, "tflite")
+    _check_parity(calibrated, path, "tflite")
 
 
 def test_compare_outputs_rejects_differences():
@@ -119,40 +149,24 @@ def test_compare_outputs_rejects_differences():
         export.compare_outputs(reference, fewer)
 
 
-def test_cli_exports_weights_and_inference_runs_the_exports(calibrated, onnx_export, openvino_export, tmp_path):
-    """export.main on a .weights.h5 + training_info.json, then inference.py on the SavedModel,
-    the ONNX file and the OpenVINO IR gives the Keras poses."""
-    snapshots = tmp_path / "snapshots"
-    snapshots.mkdir()
-    weights = snapshots / "phi_0_test_best.weights.h5"
-    calibrated["training_model"].save_weights(weights)
-    threshold = calibrated["model"].get_layer("filtered_detections").score_threshold
-    (snapshots / "training_info.json").write_text(json.dumps({
-        "phi": 0, "input_size": INPUT_SIZE, "num_classes": NUM_CLASSES, "class_names": ["a", "b", "c"],
-        "object_ids": [1, 5, 6], "symmetric": [False, False, True], "score_threshold": threshold,
-        "models_info_path": None, "translation_scale": 1000.0,
-    }))  # fmt: skip
-    exported = tmp_path / "exported" / "saved_model"
-    assert export.main(["--weights", str(weights), "--format", "saved_model", "--output", str(exported)]) == 0
-    assert (exported / "training_info.json").is_file()  # the metadata travels with the export
-
-    images = tmp_path / "images"
-    images.mkdir()
-    cv2.imwrite(str(images / "0001.png"), cv2.cvtColor(calibrated["image_rgb"], cv2.COLOR_RGB2BGR))
-    models = {"keras": str(weights), "saved_model": str(exported), "onnx": onnx_export, "openvino": openvino_export}
-    records = {}
+def test_inference_runs_the_exports(calibrated, saved_model_export, onnx_export, openvino_export, tmp_path):
+    """inference.py on the SavedModel (TensorFlow only), the ONNX file (ONNX Runtime) and the
+    OpenVINO IR gives the Keras model's detections and poses."""
+    reference = calibrated["reference"]
+    kept = reference["labels"][0] >= 0
+    models = {"saved_model": saved_model_export, "onnx": onnx_export, "openvino": openvino_export}
     for backend, path in models.items():
-        output = tmp_path / f"out_{backend}"
-        extra = [] if backend in ("keras", "saved_model") else ["--models-info", str(_models_info(tmp_path))]
-        inference.main(["--weights", path, "--input", str(images), "--camera", CAMERA_ARGUMENT,
+        output = tmp_path / backend
+        # The SavedModel carries training_info.json; the other two get --models-info.
+        extra = [] if backend == "saved_model" else ["--models-info", str(_models_info(tmp_path))]
+        inference.main(["--weights", path, "--input", str(calibrated["images"]), "--camera", CAMERA_ARGUMENT,
                         "--output", str(output), "--no-progress", *extra])
-        records[backend] = json.loads((output / inference.JSONL_NAME).read_text().splitlines()[0])
-    reference = records["keras"]
-    assert reference["num_detections"] == calibrated["count"]
-    for backend, record in records.items():
-        assert sorted(record["labels"]) == sorted(reference["labels"]), backend
-        np.testing.assert_allclose(sorted(np.ravel(record["translations"])), sorted(np.ravel(reference["translations"])),
-                                   rtol=1e-3, atol=1e-3 * np.abs(reference["translations"]).max())
+        record = json.loads((output / inference.JSONL_NAME).read_text().splitlines()[0])
+        assert sorted(record["labels"]) == sorted(reference["labels"][0][kept].tolist()), backend
+        np.testing.assert_allclose(
+            np.sort(np.ravel(record["translations"])), np.sort(reference["translations"][0][kept].ravel()),
+            rtol=0, atol=export.PARITY_RTOL * np.abs(reference["translations"][0][kept]).max(), err_msg=backend,
+        )
 
 
 def _models_info(folder):

@@ -206,11 +206,13 @@ def test_drawn_cuboid_matches_cv2_project_points(lmo_sample):
         "boxes": np.zeros((len(entries), 4)), "scores": np.ones(len(entries)), "labels": np.asarray(labels),
         "rotations": np.asarray(rotations), "translations": np.asarray([e["cam_t_m2c"] for e in entries], np.float64),
     }  # fmt: skip
-    record = inference.detection_record("gt", detections, catalog, K)
-    canvas = inference.annotate(np.zeros((480, 640, 3), np.uint8), record, catalog)
     info = yaml.safe_load((lmo_sample / "linemod_preprocessed" / "models" / "models_info.yml").read_text())
     checked = 0
-    for entry, rotation in zip(entries, rotations):
+    for index, (entry, rotation) in enumerate(zip(entries, rotations)):
+        # One object per canvas: another object's caption (on a black box) may cover a corner.
+        single = {name: value[index : index + 1] for name, value in detections.items()}
+        record = inference.detection_record("gt", single, catalog, K)
+        canvas = inference.annotate(np.zeros((480, 640, 3), np.uint8), record, catalog)
         corners = cuboid_corners(info[entry["obj_id"]])
         translation = np.asarray(entry["cam_t_m2c"], np.float64)
         projected, _ = cv2.projectPoints(corners, rotation, translation, K, None)
@@ -219,18 +221,13 @@ def test_drawn_cuboid_matches_cv2_project_points(lmo_sample):
                 row, column = int(np.rint(y)), int(np.rint(x))
                 assert canvas[row - 1 : row + 2, column - 1 : column + 2].any(), (entry["obj_id"], x, y)
                 checked += 1
+        # A negative control: the corners of the pose 40 cm further away mostly fall on undrawn
+        # pixels (a few may land on this object's own lines).
+        displaced, _ = cv2.projectPoints(corners, rotation, translation + [0.0, 0.0, 400.0], K, None)
+        inside = [(x, y) for x, y in displaced.reshape(-1, 2) if 0 <= x < 640 and 0 <= y < 480]
+        misses = sum(not canvas[int(np.rint(y)), int(np.rint(x))].any() for x, y in inside)
+        assert misses >= 0.5 * len(inside), entry["obj_id"]
     assert checked >= 40
-    # A negative control: the corners of a pose 40 cm further away fall on undrawn pixels for
-    # most corners (some may land on another object's lines).
-    misses, total = 0, 0
-    for entry, rotation in zip(entries, rotations):
-        corners = cuboid_corners(info[entry["obj_id"]])
-        displaced, _ = cv2.projectPoints(corners, rotation, np.asarray(entry["cam_t_m2c"]) + [0.0, 0.0, 400.0], K, None)
-        for x, y in displaced.reshape(-1, 2):
-            if 0 <= x < 640 and 0 <= y < 480:
-                total += 1
-                misses += not canvas[int(np.rint(y)), int(np.rint(x))].any()
-    assert total >= 40 and misses >= 0.5 * total
 
 
 def test_prepare_inputs_is_the_training_preprocessing():

@@ -183,23 +183,3 @@ def test_filter_detections_top_k_keeps_best_candidates():
     np.testing.assert_allclose(kept[:50], np.sort(scores[:, 0])[::-1][:50], rtol=1e-6)
     assert (kept[50:] == -1).all()
 
-
-def test_fast_group_normalization_equals_keras(tmp_path):
-    import keras
-
-    rng = np.random.default_rng(8)
-    features = (rng.normal(size=(2, 6, 5, 16)) * 3 + 1).astype("float32")
-    kwargs = {"groups": 4, "epsilon": 1e-5}
-    run_layer_test(layers.FastGroupNormalization, kwargs, features, tmp_path, expected_output_shape=(2, 6, 5, 16))
-    fast, reference = layers.FastGroupNormalization(**kwargs), keras.layers.GroupNormalization(**kwargs)
-    fast(features), reference(features)
-    weights = [rng.normal(size=16).astype("float32"), rng.normal(size=16).astype("float32")]
-    fast.set_weights(weights)
-    reference.set_weights(weights)
-    np.testing.assert_allclose(np.asarray(fast(features)), np.asarray(reference(features)), rtol=1e-4, atol=1e-4)
-    # and an independent NumPy group norm
-    grouped = features.reshape(2, 6, 5, 4, 4).astype(np.float64)
-    mean = grouped.mean(axis=(1, 2, 4), keepdims=True)
-    variance = grouped.var(axis=(1, 2, 4), keepdims=True)
-    expected = ((grouped - mean) / np.sqrt(variance + 1e-5)).reshape(features.shape) * weights[0] + weights[1]
-    np.testing.assert_allclose(np.asarray(fast(features)), expected, rtol=1e-4, atol=1e-4)

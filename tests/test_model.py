@@ -59,6 +59,7 @@ def test_phi0_parameter_counts_match_original():
                           ("vanilla 1 class", {"num_classes": 1, "pose_heads": False})]:
         training_model, prediction_model = model.build_EfficientPose(0, freeze_bn=True, **kwargs)
         counts[label] = _counts(training_model)
+        assert training_model.output["classification"].shape[1] == 49_104  # anchors at 512
         assert _counts(prediction_model) == counts[label]
         print(f"phi=0 {label}: total {counts[label][0]:,}, non-trainable {counts[label][1]:,}")
     assert counts["8 classes"] == (3_947_411 + NORMALIZATION_WEIGHTS, 91_200 + unfrozen_bifpn_bn(0) + NORMALIZATION_WEIGHTS)
@@ -83,9 +84,10 @@ def test_every_phi_builds_with_original_counts(phi):
         assert non_trainable == original_non_trainable + unfrozen_bifpn_bn(phi) + NORMALIZATION_WEIGHTS
 
 
-@pytest.mark.parametrize("size, expected", [(512, 49_104), (640, 76_725)])
-def test_anchor_counts(size, expected):
-    training_model, prediction_model = model.build_EfficientPose(0, 2, input_size=size)
+def test_anchor_counts():
+    """49,104 anchors at 512 (checked in the count test above) and 76,725 at 640."""
+    expected = 76_725
+    training_model, prediction_model = model.build_EfficientPose(0, 2, input_size=640)
     assert training_model.output["classification"].shape == (None, expected, 2)
     assert training_model.output["regression"].shape == (None, expected, 4)
     assert training_model.output["transformation"].shape == (None, expected, 6)

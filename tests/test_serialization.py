@@ -88,7 +88,7 @@ def test_transfer_between_class_counts(trained, suffix):
     for name in ("bifpn1_node4_conv", "rotation_net_iter_predict", "translation_net_init_z", "stem_conv"):
         for a, b in zip(other.get_layer(name).get_weights(), training_model.get_layer(name).get_weights()):
             np.testing.assert_array_equal(a, b)
-    assert other.get_layer("class_net_predict").get_weights()[0].shape[-1] == 5 * 9
+    assert other.get_layer("class_net_predict").get_weights()[1].shape[-1] == 5 * 9  # pointwise kernel
     with pytest.raises(ValueError, match="class_net_predict"):
         model.load_weights_by_name(other, directory / "training.keras", skip_mismatch=False)
 
