@@ -15,6 +15,7 @@ INSTALL_REQUIRES = [
     "scipy>=1.13,<2",
     "pyyaml>=6,<7",
     "tqdm>=4.66,<5",
+    "tensorboard>=2.20,<3",  # train.py writes TensorBoard events
     "matplotlib>=3.8,<4",
     "scikit-image>=0.24,<1",  # ships the photographs synthesize.py uses as backgrounds
 ]

@@ -621,6 +621,8 @@ def main(argv=None):
     dataset = _epoch_dataset(
         train_generator, initial_epoch * args.steps, args.workers, args.multiprocessing, args.max_queue_size
     )
+    if args.strategy == "multi-worker":
+        _prebuild_for_multi_worker(training_model, strategy, dataset)
     validation_data = None
     if args.compute_val_loss:
         validation_data = create_validation_dataset(args)
@@ -637,6 +639,20 @@ def main(argv=None):
     if guard.diverged:
         raise training.TrainingDivergedError(guard.message)
     return history
+
+
+def _prebuild_for_multi_worker(training_model, strategy, dataset):
+    """Works around Keras 3.16 under MultiWorkerMirroredStrategy.
+
+    Before the first step, Keras' TF trainer reduces the first distributed batch across workers
+    with ``strategy.reduce`` to build the compiled metrics symbolically; with dict inputs that
+    reduce fails under MultiWorkerMirroredStrategy ("Attempt to convert a value ({'image':
+    PerReplica ...})"). Building from one local batch first and skipping Keras' own pass avoids it.
+    """
+    inputs, targets = dataset[0]
+    with strategy.scope():
+        training_model._symbolic_build(data_batch=(inputs, targets, None))
+    training_model._maybe_symbolic_build = lambda iterator=None, data_batch=None: None
 
 
 def create_validation_dataset(args):

@@ -1,7 +1,45 @@
 #!/usr/bin/env bash
-# `make demo`: the main job on the embedded default data, from a fresh clone.
+# `make demo`: the main job on the embedded default data, from a fresh clone, on the CPU.
+# Synthesise an easy Occlusion-layout dataset, train φ=0 with the `cpu-demo` recipe inside a fixed
+# time budget (with evaluation), evaluate, run inference on the test images and export a SavedModel.
 set -euo pipefail
 PY="$1"; OUT="$2"
+DATA="$OUT/dataset"; SNAP="$OUT/snapshots"
 mkdir -p "$OUT"
-"$PY" synthesize.py --out "$OUT/dataset" --layout occlusion --num-objects 3 --num-images 40 --seed 0
-echo "dataset: $OUT/dataset"
+start=$(date +%s)
+
+echo "== 1/5 synthesise the dataset"
+rm -rf "$DATA"
+"$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 100 --seed 0 \
+    --train-fraction 0.8 --width 320 --height 240 --min-depth 350 --max-depth 450 --occlusion 0.1
+
+echo "== 2/5 train φ=0 (recipe cpu-demo: about 11 minutes of training)"
+"$PY" train.py --recipe cpu-demo --seed 0 --verbose 2 --snapshot-path "$SNAP" \
+    --tensorboard-dir "$OUT/tensorboard" --validation-image-save-path "$OUT/validation_images" \
+    occlusion "$DATA"
+WEIGHTS=$(ls "$SNAP"/phi_0_occlusion_best_*.weights.h5 | head -n 1)
+
+echo "== 3/5 evaluate"
+"$PY" evaluate.py --weights "$WEIGHTS" --no-progress --output "$OUT/evaluation.json" \
+    --plot "$OUT/add_curve.png" occlusion "$DATA"
+
+echo "== 4/5 inference on the test images"
+"$PY" inference.py --weights "$WEIGHTS" --input "$DATA/data/02/rgb" \
+    --camera-file "$DATA/data/02/info.yml" --models-info "$DATA/models/models_info.yml" \
+    --output "$OUT/inference" --no-progress
+
+echo "== 5/5 export a SavedModel"
+"$PY" export.py --weights "$WEIGHTS" --format saved_model --output "$OUT/saved_model"
+
+end=$(date +%s)
+cat <<SUMMARY
+
+make demo finished in $((end - start)) s. Outputs:
+  dataset            $DATA
+  checkpoints, log   $SNAP (training_log.csv, training_info.json, $(basename "$WEIGHTS"))
+  TensorBoard        $OUT/tensorboard
+  validation images  $OUT/validation_images
+  evaluation         $OUT/evaluation.json, ADD(-S) curve $OUT/add_curve.png
+  annotated images   $OUT/inference (annotated/, detections.jsonl)
+  SavedModel         $OUT/saved_model
+SUMMARY
