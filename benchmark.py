@@ -15,9 +15,9 @@ time against the number of objects 1..8 (PNG plot and JSON).
 
 **How the object count is controlled.** A randomly initialised network has no real objects to
 find, so the count is set through the score threshold: (1) the batch-norm statistics are
-calibrated on the benchmark image (:func:`calibrate_batch_norm`; an untrained EfficientNet in
-inference mode shrinks activations to ~1e-10 and every score equals the class prior, so there is
-nothing to rank); (2) the prediction model runs once with threshold 0 and NMS returns its kept
+calibrated on the benchmark image and its flips (:func:`calibrate_batch_norm`; an untrained
+EfficientNet in inference mode shrinks activations to ~1e-10 and every score equals the class
+prior, so there is nothing to rank); (2) the prediction model runs once with threshold 0 and NMS returns its kept
 scores s_1 > s_2 > ...; (3) for k objects the threshold is set to (s_k + s_(k+1)) / 2. Greedy NMS
 keeps a box depending only on higher-scored boxes, so exactly the same k detections survive.
 The number of detections each timed run returns is recorded (``detections`` in the JSON) and
@@ -61,12 +61,31 @@ class CalibrationError(RuntimeError):
 # --------------------------------------------------------------------------------------------
 
 
+def calibration_batch(image):
+    """The image and its three flips: a batch for :func:`calibrate_batch_norm`.
+
+    The deepest pyramid level is 1x1 at small inputs; statistics over a single image would give
+    such a channel zero variance, and a network whose normalisation divides by sqrt(ε) there turns
+    1e-7 of float noise into visible output differences between runtimes. Four related images give
+    every channel a non-zero spread, so the calibrated network is well conditioned.
+
+    Args:
+        image (np.ndarray): (1, S, S, 3) preprocessed image.
+
+    Returns:
+        np.ndarray: (4, S, S, 3).
+    """
+    single = np.asarray(image)[0]
+    return np.stack([single, single[:, ::-1], single[::-1], single[::-1, ::-1]])
+
+
 def calibrate_batch_norm(training_model, image, camera_parameters):
     """Sets every BatchNormalization's moving statistics to its batch statistics on one input.
 
     One training-mode pass with momentum 0 (and dropout off, so that training and inference mode
-    compute the same function) makes inference mode reproduce that pass exactly: activations keep
-    their scale and scores vary from anchor to anchor, as in a trained network.
+    compute the same function) over :func:`calibration_batch` of the image. In inference mode
+    activations then keep their scale and scores vary from anchor to anchor, as in a trained
+    network (an untrained EfficientNet in inference mode shrinks them to ~1e-10 instead).
 
     Args:
         training_model (keras.Model): the training model (shares its layers with the prediction
@@ -80,12 +99,14 @@ def calibrate_batch_norm(training_model, image, camera_parameters):
     dropouts = [layer for layer in training_model.layers if isinstance(layer, keras.layers.Dropout)]
     momenta, rates = [layer.momentum for layer in norms], [layer.rate for layer in dropouts]
     frozen = [layer.trainable for layer in norms]
+    batch = calibration_batch(image)
+    cameras = np.repeat(np.asarray(camera_parameters, np.float32), len(batch), axis=0)
     try:
         for layer in norms:
             layer.momentum, layer.trainable = 0.0, True
         for layer in dropouts:
             layer.rate = 0.0
-        training_model([image, camera_parameters], training=True)
+        training_model([batch, cameras], training=True)
     finally:
         for layer, momentum, trainable in zip(norms, momenta, frozen):
             layer.momentum, layer.trainable = momentum, trainable

@@ -22,7 +22,8 @@ INSTALL_REQUIRES = [
 
 EXTRAS_REQUIRE = {
     "dev": ["pytest>=8,<10", "ruff>=0.6"],
-    "deploy": ["tf2onnx>=1.16", "onnx>=1.16", "onnxruntime>=1.18", "openvino>=2024.0"],
+    # Export converters and runtimes (export.py, inference.py on exported models); all from PyPI.
+    "deploy": ["tf2onnx==1.17.0", "onnx==1.23.2", "onnxruntime==1.32.0", "openvino==2026.4.1"],
 }
 
 ENTRY_POINTS = {
@@ -43,8 +44,25 @@ setup(
     description="EfficientPose 6D object pose estimation for Keras 3 / TensorFlow 2",
     python_requires=">=3.10,<3.13",
     py_modules=[
-        "synthesize", "train", "evaluate", "inference", "export", "benchmark", "debug",
+        "anchors",
+        "benchmark",
+        "debug",
+        "evaluate",
+        "export",
+        "geometry",
+        "inference",
+        "layers",
+        "losses",
+        "model",
+        "runtime",
+        "synthesize",
+        "train",
+        "training",
+        "visualization",
     ],
+    # Editable installs (`pip install -e .`, what the Makefile does) map these to the checkout;
+    # the project runs from its checkout, as DESIGN.md says.
+    packages=["generators", "augmentor", "eval"],
     install_requires=INSTALL_REQUIRES,
     extras_require=EXTRAS_REQUIRE,
     entry_points=ENTRY_POINTS,
