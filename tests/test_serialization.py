@@ -38,7 +38,10 @@ def trained(tmp_path_factory):
     training_model, prediction_model = model.build_EfficientPose(0, NUM_CLASSES, input_size=TINY, score_threshold=0.0)
     model_points = np.random.default_rng(1).normal(0, 30, (NUM_CLASSES, 50, 3)).astype("float32")
     loss, loss_weights = losses.efficientpose_losses(model_points)
-    training_model.compile(optimizer=keras.optimizers.Adam(1e-3), loss=loss, loss_weights=loss_weights)
+    # One eager step: tracing the whole train graph for a single step costs a minute on 2 cores.
+    training_model.compile(
+        optimizer=keras.optimizers.Adam(1e-3), loss=loss, loss_weights=loss_weights, run_eagerly=True
+    )
     inputs, targets = _batch(training_model)
     before = training_model.get_layer("class_net_conv0").get_weights()[0].copy()
     logs = training_model.train_on_batch(inputs, targets, return_dict=True)
