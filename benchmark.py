@@ -168,6 +168,7 @@ class CountControlledModel:
         if calibrate:
             calibrate_batch_norm(training_model, image, camera_parameters)
         self.model = prediction_model
+        self._saved_models = {}  # count -> batch-1 SavedModel shared by the converters
         runtime.set_score_threshold(prediction_model, 0.0)
         outputs = runtime.KerasPredictor(prediction_model).predict(image, camera_parameters)
         self.kept_scores = outputs["scores"][0]
@@ -183,7 +184,10 @@ class CountControlledModel:
 
         runtime.set_score_threshold(self.model, threshold_for_count(self.kept_scores, count))
         path = os.path.join(folder, f"{backend}_{count}{export.DEFAULT_EXTENSIONS[backend]}")
-        export.export(self.model, backend, path)
+        if backend != "saved_model" and count not in self._saved_models:
+            self._saved_models[count] = export.export_saved_model(
+                self.model, os.path.join(folder, f"batch1_saved_model_{count}"), batch_size=1)
+        export.export(self.model, backend, path, saved_model=self._saved_models.get(count))
         return runtime.load_predictor(path, backend=backend, threads=threads)
 
 

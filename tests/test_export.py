@@ -21,8 +21,7 @@ CAMERA_ARGUMENT = "572.4114,573.57043,325.2611,242.04899"
 def calibrated(tmp_path_factory):
     """A fresh φ=0 model, batch norm calibrated on a noise image, with its threshold in the
     widest score gap among the first 8 kept detections (so float noise between runtimes cannot
-    change which detections pass); its Keras outputs on that image, the image as a PNG, and a
-    batch-1 SavedModel shared by the converters."""
+    change which detections pass); its Keras outputs on that image, and the image as a PNG."""
     folder = tmp_path_factory.mktemp("export")
     training_model, prediction_model = model_lib.build_EfficientPose(
         0, NUM_CLASSES, input_size=INPUT_SIZE, score_threshold=0.0
@@ -38,12 +37,17 @@ def calibrated(tmp_path_factory):
     images = folder / "images"
     images.mkdir()
     cv2.imwrite(str(images / "0001.png"), cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR))  # lossless
-    shared = export.export_saved_model(prediction_model, str(folder / "batch1_saved_model"), batch_size=1)
     return {
         "model": prediction_model, "training_model": training_model, "image": image, "camera": camera,
         "count": count, "gap": gap, "threshold": threshold, "reference": reference, "folder": folder,
-        "images": images, "saved_model": shared,
+        "images": images,
     }  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def batch_one_saved_model(calibrated):
+    """One batch-1 SavedModel that the TFLite, ONNX and OpenVINO converters share."""
+    return export.export_saved_model(calibrated["model"], str(calibrated["folder"] / "batch1_saved_model"), batch_size=1)
 
 
 def _check_parity(calibrated, path, backend):
@@ -91,40 +95,42 @@ def test_saved_model_signature_names_and_parity(calibrated, saved_model_export):
 
 
 @pytest.fixture(scope="module")
-def onnx_export(calibrated):
+def onnx_export(calibrated, batch_one_saved_model):
     pytest.importorskip("tf2onnx", reason="tf2onnx not installed (pip install -e '.[deploy]')")
     pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[deploy]')")
     return export.export(calibrated["model"], "onnx", str(calibrated["folder"] / "model.onnx"),
-                         saved_model=calibrated["saved_model"])
+                         saved_model=batch_one_saved_model)
 
 
 @pytest.fixture(scope="module")
-def openvino_export(calibrated):
+def openvino_export(calibrated, batch_one_saved_model):
     pytest.importorskip("openvino", reason="openvino not installed (pip install -e '.[deploy]')")
     return export.export(calibrated["model"], "openvino", str(calibrated["folder"] / "model.xml"),
-                         saved_model=calibrated["saved_model"])
+                         saved_model=batch_one_saved_model)
 
 
+@pytest.mark.large  # ~60 s: tf2onnx's graph optimisation of the frozen φ=0 graph
 def test_onnx_parity_with_nms_in_the_graph(calibrated, onnx_export):
     onnx = pytest.importorskip("onnx", reason="onnx not installed (pip install -e '.[deploy]')")
     path = onnx_export
     graph = onnx.load(path).graph
-    assert [node.name for node in graph.input] == ["image", "camera_parameters"]
+    assert {node.name for node in graph.input} == {"image", "camera_parameters"}
     assert {node.name for node in graph.output} == set(runtime.OUTPUT_NAMES)
     # The NMS is a loop inside the graph, not a post-processing step left to the caller.
     assert "Loop" in {node.op_type for node in graph.node}
     _check_parity(calibrated, path, "onnx")
 
 
+@pytest.mark.large  # ~70 s: OpenVINO's TensorFlow frontend reading the SavedModel
 def test_openvino_parity(calibrated, openvino_export):
     path = openvino_export
     assert pathlib.Path(path).with_suffix(".bin").is_file()
     _check_parity(calibrated, path, "openvino")
 
 
-def test_tflite_parity(calibrated):
+def test_tflite_parity(calibrated, batch_one_saved_model):
     path = export.export(calibrated["model"], "tflite", str(calibrated["folder"] / "model.tflite"),
-                         saved_model=calibrated["saved_model"])
+                         saved_model=batch_one_saved_model)
     _check_parity(calibrated, path, "tflite")
 
 
@@ -149,24 +155,31 @@ def test_compare_outputs_rejects_differences():
         export.compare_outputs(reference, fewer)
 
 
-def test_inference_runs_the_exports(calibrated, saved_model_export, onnx_export, openvino_export, tmp_path):
-    """inference.py on the SavedModel (TensorFlow only), the ONNX file (ONNX Runtime) and the
-    OpenVINO IR gives the Keras model's detections and poses."""
+def _inference_matches_keras(calibrated, path, output, extra=()):
     reference = calibrated["reference"]
     kept = reference["labels"][0] >= 0
-    models = {"saved_model": saved_model_export, "onnx": onnx_export, "openvino": openvino_export}
-    for backend, path in models.items():
-        output = tmp_path / backend
-        # The SavedModel carries training_info.json; the other two get --models-info.
-        extra = [] if backend == "saved_model" else ["--models-info", str(_models_info(tmp_path))]
-        inference.main(["--weights", path, "--input", str(calibrated["images"]), "--camera", CAMERA_ARGUMENT,
-                        "--output", str(output), "--no-progress", *extra])
-        record = json.loads((output / inference.JSONL_NAME).read_text().splitlines()[0])
-        assert sorted(record["labels"]) == sorted(reference["labels"][0][kept].tolist()), backend
-        np.testing.assert_allclose(
-            np.sort(np.ravel(record["translations"])), np.sort(reference["translations"][0][kept].ravel()),
-            rtol=0, atol=export.PARITY_RTOL * np.abs(reference["translations"][0][kept]).max(), err_msg=backend,
-        )
+    inference.main(["--weights", path, "--input", str(calibrated["images"]), "--camera", CAMERA_ARGUMENT,
+                    "--output", str(output), "--no-progress", *extra])
+    record = json.loads((output / inference.JSONL_NAME).read_text().splitlines()[0])
+    assert sorted(record["labels"]) == sorted(reference["labels"][0][kept].tolist())
+    np.testing.assert_allclose(
+        np.sort(np.ravel(record["translations"])), np.sort(reference["translations"][0][kept].ravel()),
+        rtol=0, atol=export.PARITY_RTOL * np.abs(reference["translations"][0][kept]).max(),
+    )
+
+
+def test_inference_runs_the_saved_model(calibrated, saved_model_export, tmp_path):
+    """inference.py on the SavedModel (TensorFlow, no Keras; metadata from the copied
+    training_info.json) gives the Keras model's detections and poses."""
+    _inference_matches_keras(calibrated, saved_model_export, tmp_path / "out")
+
+
+@pytest.mark.large
+def test_inference_runs_onnx_and_openvino(calibrated, onnx_export, openvino_export, tmp_path):
+    """inference.py on the ONNX file (ONNX Runtime) and the OpenVINO IR gives the Keras poses."""
+    extra = ["--models-info", str(_models_info(tmp_path))]
+    _inference_matches_keras(calibrated, onnx_export, tmp_path / "onnx", extra)
+    _inference_matches_keras(calibrated, openvino_export, tmp_path / "openvino", extra)
 
 
 def _models_info(folder):

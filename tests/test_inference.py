@@ -79,8 +79,9 @@ def _check_record(record, image_shape):
         record["boxes"], record["rotation_matrices"], record["rotations"], record["labels"],
         record["class_names"], record["object_ids"],
     ):  # fmt: skip
-        x1, y1, x2, y2 = box
-        assert -1e-3 <= x1 <= x2 <= width and -1e-3 <= y1 <= y2 <= height
+        # Clipped to the original image (the network clips to its padded square only). An untrained
+        # box head may return x2 < x1, so only the bounds are checked.
+        assert all(0.0 <= v <= width for v in box[0::2]) and all(0.0 <= v <= height for v in box[1::2])
         # The matrix and the axis-angle vector describe the same rotation (OpenCV as reference).
         expected, _ = cv2.Rodrigues(np.asarray(rotation, np.float64))
         np.testing.assert_allclose(rotation_matrix, expected, atol=1e-6)
