@@ -196,41 +196,56 @@ class CountControlledModel:
 # --------------------------------------------------------------------------------------------
 
 
-def time_pipeline(predictor, image_rgb, camera_matrix, runs, warmup, translation_scale=1000.0):
-    """Times preprocessing, network and end to end over ``warmup`` + ``runs`` runs.
-
-    Args:
-        predictor (runtime.Predictor): the model.
-        image_rgb (np.ndarray): (H, W, 3) RGB uint8, already decoded.
-        camera_matrix (np.ndarray): (3, 3).
-        runs (int): timed runs.
-        warmup (int): untimed runs before.
-        translation_scale (float): as in training.
-
-    Returns:
-        dict: per stage ``preprocessing``, ``network``, ``end_to_end`` lists of ms, and
-        ``detections`` (the number of poses each timed run returned).
-    """
+def _timed_run(predictor, image_rgb, camera_matrix, translation_scale):
+    """One image in, poses out: (preprocessing, network, end to end) in ms and the pose count."""
     from geometry import axis_angle_to_matrix
     from inference import prepare_inputs, valid_detections
 
-    record = {"preprocessing": [], "network": [], "end_to_end": [], "detections": []}
-    for index in range(warmup + runs):
-        start = time.perf_counter()
-        image, camera = prepare_inputs(image_rgb, camera_matrix, predictor.input_size, translation_scale)
-        preprocessed = time.perf_counter()
-        outputs = predictor.predict(image, camera)
-        predicted = time.perf_counter()
-        detections = valid_detections(outputs)
-        if "rotations" in detections:
-            axis_angle_to_matrix(detections["rotations"])
-        finished = time.perf_counter()
-        if index >= warmup:
-            record["preprocessing"].append(1000.0 * (preprocessed - start))
-            record["network"].append(1000.0 * (predicted - preprocessed))
-            record["end_to_end"].append(1000.0 * (finished - start))
-            record["detections"].append(len(detections["scores"]))
-    return record
+    start = time.perf_counter()
+    image, camera = prepare_inputs(image_rgb, camera_matrix, predictor.input_size, translation_scale)
+    preprocessed = time.perf_counter()
+    outputs = predictor.predict(image, camera)
+    predicted = time.perf_counter()
+    detections = valid_detections(outputs)
+    if "rotations" in detections:
+        axis_angle_to_matrix(detections["rotations"])
+    finished = time.perf_counter()
+    times = (1000.0 * (preprocessed - start), 1000.0 * (predicted - preprocessed), 1000.0 * (finished - start))
+    return times, len(detections["scores"])
+
+
+def time_pipeline(predictors, image_rgb, camera_matrix, runs, warmup, translation_scale=1000.0):
+    """Times preprocessing, network and end to end, interleaving the configurations.
+
+    Every predictor gets ``warmup`` untimed runs; then each of the ``runs`` rounds runs every
+    predictor once, so that a slow drift of the machine (other load, clock changes) is shared by
+    all configurations instead of biasing whichever ran last.
+
+    Args:
+        predictors (dict[Hashable, runtime.Predictor]): the configurations.
+        image_rgb (np.ndarray): (H, W, 3) RGB uint8, already decoded.
+        camera_matrix (np.ndarray): (3, 3).
+        runs (int): timed rounds.
+        warmup (int): untimed runs per predictor first.
+        translation_scale (float): as in training.
+
+    Returns:
+        dict: per key, ``preprocessing``, ``network``, ``end_to_end`` lists of ms and
+        ``detections`` (the number of poses each timed run returned).
+    """
+    records = {key: {"preprocessing": [], "network": [], "end_to_end": [], "detections": []} for key in predictors}
+    for predictor in predictors.values():
+        for _ in range(warmup):
+            _timed_run(predictor, image_rgb, camera_matrix, translation_scale)
+    for _ in range(runs):
+        for key, predictor in predictors.items():
+            (pre, net, total), count = _timed_run(predictor, image_rgb, camera_matrix, translation_scale)
+            record = records[key]
+            record["preprocessing"].append(pre)
+            record["network"].append(net)
+            record["end_to_end"].append(total)
+            record["detections"].append(count)
+    return records
 
 
 def summarise(values):
@@ -334,28 +349,32 @@ def run_benchmark(args):
     """All measurements, as a JSON-serialisable dict."""
     image_rgb = benchmark_image(args.image)
     results = {"machine": machine_description(args.threads), "settings": _settings(args), "runs": []}
-    models = {"EfficientPose": True, "EfficientDet": False}
+    models = {"EfficientPose": True} if args.no_vanilla else {"EfficientPose": True, "EfficientDet": False}
+    predictors = {}
     with tempfile.TemporaryDirectory() as scratch:
         for model_name, pose_heads in models.items():
-            if args.no_vanilla and not pose_heads:
-                continue
             controlled = build_controlled(args, pose_heads, image_rgb)
             for backend in args.backend:
-                counts = _counts_for(args, backend)
-                for count in counts:
+                for count in _counts_for(args, backend):
                     if backend == "keras":
-                        predictor = controlled.predictor_for(count)
+                        predictors[model_name, backend, count] = controlled.predictor_for(count)
                     else:
-                        predictor = controlled.export_for(count, backend, scratch, args.threads)
-                    record = time_pipeline(predictor, image_rgb, LINEMOD_CAMERA, args.runs, args.warmup)
-                    if set(record["detections"]) != {count}:
-                        raise CalibrationError(
-                            f"{model_name} on {backend}: asked for {count} detections, runs returned {sorted(set(record['detections']))}"
-                        )
-                    entry = {"model": model_name, "backend": backend, "objects": count,
-                             "input_size": predictor.input_size, **summarise_record(record), "raw_ms": record}
-                    results["runs"].append(entry)
-                    _print_progress(entry)
+                        folder = os.path.join(scratch, model_name)
+                        os.makedirs(folder, exist_ok=True)
+                        predictors[model_name, backend, count] = controlled.export_for(count, backend, folder, args.threads)
+        print(f"timing {len(predictors)} configurations, interleaved: {args.warmup} warm-up + {args.runs} runs each",
+              flush=True)
+        records = time_pipeline(predictors, image_rgb, LINEMOD_CAMERA, args.runs, args.warmup)
+    for (model_name, backend, count), record in records.items():
+        if set(record["detections"]) != {count}:
+            raise CalibrationError(
+                f"{model_name} on {backend}: asked for {count} detections, runs returned {sorted(set(record['detections']))}"
+            )
+        entry = {"model": model_name, "backend": backend, "objects": count,
+                 "input_size": predictors[model_name, backend, count].input_size, **summarise_record(record),
+                 "raw_ms": record}
+        results["runs"].append(entry)
+        _print_progress(entry)
     results["table5"] = table5(results["runs"])
     return results
 
