@@ -65,6 +65,20 @@ STRATEGIES = ("default", "mirrored", "multi-worker")
 
 # Named recipes: defaults for the options below, found by the learning benchmarks on 2 CPU cores
 # from random initialisation. ``paper`` changes nothing.
+_OVERFIT_RECIPE = {
+    "lr": 1e-3,
+    "warmup_steps": 25,
+    "input_size": 256,
+    "batch_size": 8,
+    "no_freeze_bn": True,
+    "bn_momentum": 0.9,
+    "no_color_augmentation": True,
+    "no_6dof_augmentation": True,
+    "steps": 25,
+    "epochs": 20,
+    "lr_schedule": "cosine",
+}
+
 RECIPES = {
     "paper": {},
     # tests/bench/bench_overfit.py: memorise 8 images of one object (no augmentation).
@@ -72,35 +86,9 @@ RECIPES = {
     # averages inference uses (no detections at evaluation); frozen BN from random weights is an
     # unnormalised network that learns classification very slowly. A batch of all 8 images makes
     # batch and moving statistics agree.
-    "overfit": {
-        "lr": 1e-3,
-        "warmup_steps": 25,
-        "input_size": 256,
-        "batch_size": 8,
-        "no_freeze_bn": True,
-        "bn_momentum": 0.9,
-        "no_color_augmentation": True,
-        "no_6dof_augmentation": True,
-        "steps": 25,
-        "epochs": 20,
-        "lr_schedule": "cosine",
-    },
+    "overfit": _OVERFIT_RECIPE,
     # make demo: learn a small synthetic Occlusion-layout dataset within about 12 minutes.
-    "cpu-demo": {
-        "lr": 1e-3,
-        "warmup_steps": 25,
-        "input_size": 256,
-        "batch_size": 8,
-        "no_freeze_bn": True,
-        "bn_momentum": 0.9,
-        "no_color_augmentation": True,
-        "no_6dof_augmentation": True,
-        "steps": 25,
-        "epochs": 14,
-        "lr_schedule": "cosine",
-        "eval_every": 2,
-        "time_budget": 11.0,
-    },
+    "cpu-demo": {**_OVERFIT_RECIPE, "epochs": 14, "eval_every": 2, "time_budget": 11.0},
 }
 
 
