@@ -194,9 +194,23 @@ def export_openvino(prediction_model, output, saved_model=None):
     openvino = _require("openvino")
     with _batch_one_saved_model(prediction_model, saved_model) as source:
         converted = openvino.convert_model(source)
+        _make_top_k_unstable(converted)
         # Weights stay f32: compressing them to f16 would cost the 1e-3 parity with Keras.
         openvino.save_model(converted, output, compress_to_fp16=False)
     return output
+
+
+def _make_top_k_unstable(openvino_model):
+    """Drops the ``stable`` flag that OpenVINO's TF frontend puts on every converted ``TopK``.
+
+    TensorFlow's ``top_k`` orders ties by index, so the frontend asks for a stable TopK; OpenVINO's
+    CPU plugin implements that in O(N·k): on the 49,104 × 8 class scores of φ=0 with k = 1000 it
+    took 1.2 s of a 1.3 s inference (measured), against 2 ms unstable. Only exactly equal
+    scores can come out in another order.
+    """
+    for operation in openvino_model.get_ops():
+        if operation.get_type_name() == "TopK" and operation.get_attributes().get("stable"):
+            operation.set_attribute("stable", False)
 
 
 class _batch_one_saved_model:

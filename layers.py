@@ -79,8 +79,12 @@ class wBiFPNAdd(keras.layers.Layer):  # noqa: N801 (the original's name, kept fo
 
     def call(self, inputs):
         weights = ops.relu(self.fusion_weights)
-        weighted = ops.sum(ops.stack(inputs, axis=-1) * weights, axis=-1)
-        return weighted / (ops.sum(weights) + self.epsilon)
+        weights = weights / (ops.sum(weights) + self.epsilon)
+        # A running sum of scaled inputs: stacking them first costs a copy of every input.
+        fused = inputs[0] * weights[0]
+        for index in range(1, len(inputs)):
+            fused = fused + inputs[index] * weights[index]
+        return fused
 
     def compute_output_shape(self, input_shape):
         return input_shape[0]
@@ -276,7 +280,12 @@ class FilterDetections(keras.layers.Layer):
        whenever fewer than ``pre_nms_top_k`` pairs pass ``score_threshold``.
     2. Make NMS class-aware by shifting each candidate box by ``label · (coordinate span + 1)``, so
        boxes of different classes never overlap, then run one
-       ``tf.image.non_max_suppression_padded`` over the batch.
+       ``tf.image.non_max_suppression_padded`` over the batch. When the batch size is fixed in
+       the graph (the batch-1 graphs that export.py converts), the images are unrolled instead
+       and each runs the per-image NMS op (``NonMaxSuppressionV4``): TF lowers the padded NMS to
+       a ``While`` loop, which ONNX and OpenVINO execute as a slow ``Loop``, whereas the
+       per-image op maps to their native ``NonMaxSuppression``. Both keep the same boxes (the
+       export parity tests compare them).
     3. Gather boxes, scores, labels, rotations and translations of the survivors; padded slots
        get label -1, score -1 and zero geometry.
 
@@ -323,16 +332,10 @@ class FilterDetections(keras.layers.Layer):
         # Wider than the span of all coordinates, so shifted boxes of two classes never touch.
         offset = ops.max(candidate_boxes) - ops.min(candidate_boxes) + 1.0
         shifted = candidate_boxes + ops.cast(candidate_labels, boxes.dtype)[..., None] * offset
-        # tf.image NMS is the only batched, padded NMS; keras.ops has none.
-        selected, num_valid = tf.image.non_max_suppression_padded(
-            shifted,
-            candidate_scores,
-            max_output_size=self.max_detections,
-            iou_threshold=self.nms_threshold,
-            score_threshold=self.score_threshold,
-            pad_to_max_output_size=True,
-            sorted_input=True,
-        )
+        if shifted.shape[0] is None:
+            selected, num_valid = self._batched_nms(shifted, candidate_scores)
+        else:
+            selected, num_valid = self._unrolled_nms(shifted, candidate_scores)
         valid = ops.arange(self.max_detections)[None, :] < ops.cast(num_valid, "int32")[:, None]
         selected_anchor = ops.take_along_axis(anchor_index, selected, axis=1)
 
@@ -348,6 +351,36 @@ class FilterDetections(keras.layers.Layer):
             detections["rotations"] = gather_anchor(pose[0])
             detections["translations"] = gather_anchor(pose[1])
         return detections
+
+    def _batched_nms(self, boxes, scores):
+        # tf.image NMS is the only batched, padded NMS; keras.ops has none.
+        return tf.image.non_max_suppression_padded(
+            boxes,
+            scores,
+            max_output_size=self.max_detections,
+            iou_threshold=self.nms_threshold,
+            score_threshold=self.score_threshold,
+            pad_to_max_output_size=True,
+            sorted_input=True,
+        )
+
+    def _unrolled_nms(self, boxes, scores):
+        # NonMaxSuppressionV4 pads to max_output_size itself and returns the valid count, which
+        # TFLite (a builtin), tf2onnx and OpenVINO all convert; the variable-length V3 output is
+        # padded differently by TFLite.
+        selected, num_valid = [], []
+        for image in range(boxes.shape[0]):
+            kept, count = tf.raw_ops.NonMaxSuppressionV4(
+                boxes=boxes[image],
+                scores=scores[image],
+                max_output_size=self.max_detections,
+                iou_threshold=self.nms_threshold,
+                score_threshold=self.score_threshold,
+                pad_to_max_output_size=True,
+            )
+            selected.append(kept)
+            num_valid.append(count)
+        return ops.stack(selected), ops.stack(num_valid)
 
     def get_config(self):
         return {

@@ -116,8 +116,10 @@ def test_onnx_parity_with_nms_in_the_graph(calibrated, onnx_export):
     graph = onnx.load(path).graph
     assert {node.name for node in graph.input} == {"image", "camera_parameters"}
     assert {node.name for node in graph.output} == set(runtime.OUTPUT_NAMES)
-    # The NMS is a loop inside the graph, not a post-processing step left to the caller.
-    assert "Loop" in {node.op_type for node in graph.node}
+    # The NMS is ONNX's own NonMaxSuppression inside the graph (not a Loop, not left to the caller).
+    op_types = {node.op_type for node in graph.node}
+    assert "NonMaxSuppression" in op_types
+    assert "Loop" not in op_types
     _check_parity(calibrated, path, "onnx")
 
 
@@ -125,6 +127,13 @@ def test_onnx_parity_with_nms_in_the_graph(calibrated, onnx_export):
 def test_openvino_parity(calibrated, openvino_export):
     path = openvino_export
     assert pathlib.Path(path).with_suffix(".bin").is_file()
+    import openvino
+
+    operations = openvino.Core().read_model(path).get_ops()
+    assert any(operation.get_type_name().startswith("NonMaxSuppression") for operation in operations)
+    assert not any(operation.get_type_name() == "Loop" for operation in operations)
+    top_k = [operation for operation in operations if operation.get_type_name() == "TopK"]
+    assert top_k and not any(operation.get_attributes()["stable"] for operation in top_k)
     _check_parity(calibrated, path, "openvino")
 
 

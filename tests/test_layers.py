@@ -183,3 +183,32 @@ def test_filter_detections_top_k_keeps_best_candidates():
     np.testing.assert_allclose(kept[:50], np.sort(scores[:, 0])[::-1][:50], rtol=1e-6)
     assert (kept[50:] == -1).all()
 
+
+
+def test_filter_detections_padded_and_unrolled_nms_agree():
+    """A free batch size runs the padded NMS, a fixed one the unrolled per-image NMS: same result."""
+    import tensorflow as tf
+
+    rng = np.random.default_rng(3)
+    corners = rng.uniform(0, 200, (2, 300, 2)).astype("float32")
+    boxes = np.concatenate([corners, corners + rng.uniform(5, 60, (2, 300, 2)).astype("float32")], axis=-1)
+    scores = rng.uniform(0, 1, (2, 300, 3)).astype("float32")
+    rotation = rng.normal(0, 1, (2, 300, 3)).astype("float32")
+    translation = rng.normal(0, 1, (2, 300, 3)).astype("float32")
+    layer = layers.FilterDetections(score_threshold=0.3, max_detections=40, pre_nms_top_k=500)
+
+    def traced(batch_size):
+        specs = [tf.TensorSpec((batch_size, 300, size)) for size in (4, 3, 3, 3)]
+        return tf.function(lambda *inputs: layer(list(inputs)), input_signature=specs)
+
+    free = traced(None)
+    fixed = traced(2)
+    graph_ops = {op.type for op in free.get_concrete_function().graph.get_operations()}
+    assert "NonMaxSuppressionV4" not in graph_ops
+    fixed_ops = {op.type for op in fixed.get_concrete_function().graph.get_operations()}
+    assert "NonMaxSuppressionV4" in fixed_ops
+    padded = free(boxes, scores, rotation, translation)
+    unrolled = fixed(boxes, scores, rotation, translation)
+    assert (np.asarray(padded["labels"]) >= 0).sum() > 20  # a real case: many survivors
+    for name in padded:
+        np.testing.assert_allclose(np.asarray(padded[name]), np.asarray(unrolled[name]), rtol=1e-6, err_msg=name)
