@@ -85,6 +85,10 @@ def export_saved_model(prediction_model, output, batch_size=None):
     """
     import keras
 
+    import model as model_lib
+
+    # Batch norms folded into the convolutions: the same outputs, about 10% faster on a CPU.
+    prediction_model = model_lib.fold_batch_normalization(prediction_model)
     archive = keras.export.ExportArchive()
     archive.track(prediction_model)
     function = serving_function(prediction_model, batch_size)

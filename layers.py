@@ -53,7 +53,7 @@ def _check_input_size(input_size, layer):
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
-class wBiFPNAdd(keras.layers.Layer):  # noqa: N801 (the original's name, kept for familiarity)
+class wBiFPNAdd(keras.layers.Layer):  # the original's name, kept for familiarity
     """Fast normalised weighted fusion of same-shaped feature maps (EfficientDet eq. 3).
 
     One scalar weight per input, kept non-negative by a ReLU, normalised by their sum plus

@@ -15,7 +15,13 @@ import numpy as np
 import tensorflow as tf
 from keras import ops
 
-from anchors import CLASS_COLUMN, ROTATION_COLUMNS, STATE_COLUMN, SYMMETRIC_COLUMN, TRANSLATION_COLUMNS
+from anchors import (
+    CLASS_COLUMN,
+    ROTATION_COLUMNS,
+    STATE_COLUMN,
+    SYMMETRIC_COLUMN,
+    TRANSLATION_COLUMNS,
+)
 from geometry import axis_angle_to_matrix_ops
 
 PACKAGE = "EfficientPose"

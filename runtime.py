@@ -154,16 +154,21 @@ class KerasPredictor(Predictor):
     Args:
         model (keras.Model): the prediction model of ``build_EfficientPose``.
         path (str): where it came from, for messages.
+        fold_batch_norm (bool): run a copy with the batch norms folded into the convolutions
+            (``model.fold_batch_normalization``: same outputs, faster). The copy holds the
+            weights of the moment it is made, so pass False for a model that is still training.
     """
 
     backend = "keras"
 
-    def __init__(self, model, path="<in memory>"):
+    def __init__(self, model, path="<in memory>", fold_batch_norm=True):
         import tensorflow as tf
+
+        import model as model_lib
 
         input_size = int(model.inputs[0].shape[1])
         super().__init__(path, input_size)
-        self.model = model
+        self.model = model_lib.fold_batch_normalization(model) if fold_batch_norm else model
         signature = [
             tf.TensorSpec((None, input_size, input_size, 3), tf.float32, name="image"),
             tf.TensorSpec((None, 6), tf.float32, name="camera_parameters"),

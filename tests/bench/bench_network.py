@@ -62,22 +62,35 @@ def _compiled_predictor(prediction_model, input_size):
 
 
 def measure_inference(phi, batch_size, repeats, warmup):
-    """Median ms per call of the prediction network with and without pose heads."""
+    """Median ms per call of the prediction network, with and without pose heads, as built
+    (``raw``) and with its batch norms folded (``folded``, what inference.py and export.py run).
+
+    The four variants are timed round-robin, so that a background load hits them alike.
+    """
     import model
 
-    results = {}
+    predictors = {}
     for pose_heads in (True, False):
         _, prediction_model = model.build_EfficientPose(phi, NUM_CLASSES, freeze_bn=True, pose_heads=pose_heads)
         size = prediction_model.inputs[0].shape[1]
-        predict = _compiled_predictor(prediction_model, size)
-        image, camera = _inputs(batch_size, size)
+        heads = "pose" if pose_heads else "vanilla"
+        predictors[f"{heads}_raw"] = _compiled_predictor(prediction_model, size)
+        predictors[f"{heads}_folded"] = _compiled_predictor(model.fold_batch_normalization(prediction_model), size)
+    image, camera = _inputs(batch_size, size)
 
-        def call(predict=predict, image=image, camera=camera):
-            outputs = predict(image, camera)
-            outputs["scores"].numpy()  # forces completion
+    def call(predict):
+        predict(image, camera)["scores"].numpy()  # forces completion
 
-        results["pose" if pose_heads else "vanilla"] = _median_ms(call, repeats, warmup)
-    return results
+    for _ in range(warmup):
+        for predict in predictors.values():
+            call(predict)
+    times = {name: [] for name in predictors}
+    for _ in range(repeats):
+        for name, predict in predictors.items():
+            start = time.perf_counter()
+            call(predict)
+            times[name].append(time.perf_counter() - start)
+    return {name: 1000.0 * statistics.median(values) for name, values in times.items()}
 
 
 def _targets(training_model, batch_size, seed=0):
@@ -151,10 +164,10 @@ def main(argv=None):
           f"threads intra={tf.config.threading.get_intra_op_parallelism_threads()} (0 = default) "
           f"cpus={os.cpu_count()}")
     inference = measure_inference(args.phi, args.batch_size, args.repeats, args.warmup)
-    ratio = inference["pose"] / inference["vanilla"]
-    print(f"prediction network with pose heads: {inference['pose']:.1f} ms (median of {args.repeats})")
-    print(f"prediction network vanilla EfficientDet: {inference['vanilla']:.1f} ms (median of {args.repeats})")
-    print(f"pose / vanilla ratio: {ratio:.2f}x")
+    for variant, label in (("folded", "batch norms folded (inference.py, export.py)"), ("raw", "as built")):
+        pose, vanilla = inference[f"pose_{variant}"], inference[f"vanilla_{variant}"]
+        print(f"prediction network, {label}, median of {args.repeats}: with pose heads {pose:.1f} ms, "
+              f"vanilla EfficientDet {vanilla:.1f} ms, pose / vanilla {pose / vanilla:.2f}x")
     if not args.skip_train:
         train = measure_train_step(args.phi, args.batch_size, args.train_repeats, 2)
         print(f"train step: {train['train_step_ms']:.0f} ms (median of {args.train_repeats})")
