@@ -197,7 +197,8 @@ def build_parser():
              "learning-rate state); give the same dataset and options again")
     add("--strategy", choices=STRATEGIES, default="default",
         help="tf.distribute strategy: mirrored (all visible GPUs, else all logical CPUs), multi-worker "
-             "(MultiWorkerMirroredStrategy from TF_CONFIG); default: none")
+             "(MultiWorkerMirroredStrategy from TF_CONFIG: every worker trains and evaluates, worker 0 or the "
+             "chief writes the files); --batch-size is then the global batch; default: none")
     add("--run-eagerly", action="store_true",
         help="run train steps eagerly: slower steps but no graph tracing (about 40 s); for tiny runs, "
              "tests and debugging")
@@ -263,7 +264,15 @@ def make_strategy(name):
 
 
 def is_chief(strategy):
-    """Whether this process writes files: always, except non-chief multi-worker tasks."""
+    """Whether this process writes files: always, except non-chief multi-worker tasks.
+
+    Under MultiWorkerMirroredStrategy every worker runs every callback that takes part in a
+    collective or in a decision the workers must share (evaluation: ``predict_on_batch`` gathers
+    across workers; the NaN guard, the time budget, the learning-rate schedules), but only the
+    chief writes checkpoints, state, CSV, TensorBoard events and images. The other workers need no
+    temporary folder (TensorFlow's convention for ``tf.train.Checkpoint``): ``.weights.h5`` files
+    are written from each variable's local copy, without a collective.
+    """
     resolver = getattr(strategy, "cluster_resolver", None)
     if resolver is None or not getattr(resolver, "task_type", None):
         return True
@@ -576,11 +585,11 @@ def main(argv=None):
         training.check_writable_dir(args.validation_image_save_path, "--validation-image-save-path")
     resume_state = training.read_training_state(args.resume) if args.resume else None
 
-    if args.run_eagerly and args.strategy == "multi-worker":
-        # Keras cannot feed per-replica values to an eager step across workers.
-        print("note: --run-eagerly is ignored with --strategy multi-worker (graph mode only)")
-        args.run_eagerly = False
     strategy = make_strategy(args.strategy)
+    if args.batch_size % strategy.num_replicas_in_sync:
+        # tf.distribute splits each batch over the replicas (of every worker): some would get none.
+        raise SystemExit(f"--batch-size {args.batch_size} is the global batch of --strategy {args.strategy}; it "
+                         f"must be a multiple of its {strategy.num_replicas_in_sync} replicas")
     chief = is_chief(strategy)
     _seed_everything(args)
 
@@ -593,6 +602,8 @@ def main(argv=None):
     print("Building the model...")
     with strategy.scope():
         training_model, prediction_model = build_models(args, train_generator.num_classes())
+        if args.strategy == "multi-worker":
+            training_model = multi_worker_model(training_model)
         compile_model(training_model, train_generator, args)
     initial_epoch = 0
     if args.resume:
@@ -609,8 +620,6 @@ def main(argv=None):
     dataset = _epoch_dataset(
         train_generator, initial_epoch * args.steps, args.workers, args.multiprocessing, args.max_queue_size
     )
-    if args.strategy == "multi-worker":
-        _prebuild_for_multi_worker(training_model, strategy, dataset)
     validation_data = None
     if args.compute_val_loss:
         validation_data = create_validation_dataset(args)
@@ -629,18 +638,55 @@ def main(argv=None):
     return history
 
 
-def _prebuild_for_multi_worker(training_model, strategy, dataset):
-    """Works around Keras 3.16 under MultiWorkerMirroredStrategy.
+def multi_worker_model(training_model):
+    """The training model re-wrapped for ``MultiWorkerMirroredStrategy`` (same layers and weights).
 
-    Before the first step, Keras' TF trainer reduces the first distributed batch across workers
-    with ``strategy.reduce`` to build the compiled metrics symbolically; with dict inputs that
-    reduce fails under MultiWorkerMirroredStrategy ("Attempt to convert a value ({'image':
-    PerReplica ...})"). Building from one local batch first and skipping Keras' own pass avoids it.
+    Keras 3.16's ``fit`` fails under MultiWorkerMirroredStrategy in two places, for any model:
+
+    - after each step it reduces the step's metrics across workers with
+      ``strategy.reduce("MEAN", value, axis=0)``, which fails on scalars ("Invalid reduction
+      dimension 0 for input with 0 dimensions"; tensorflow/tensorflow#72388). ``train_step`` and
+      ``test_step`` here give every metric a leading axis of length 1 (public API), so that the
+      reduction averages the workers' values and every worker logs the same numbers: the NaN guard
+      and the learning-rate schedulers then take the same decisions everywhere, as they must (a
+      worker that stops alone leaves the others waiting in a collective).
+    - before the first step it builds the compiled losses and metrics from the first distributed
+      batch, which it first averages across workers with ``strategy.reduce``; that call does not
+      accept nested (dict) values under this strategy ("Attempt to convert a value ({'image':
+      PerReplica ...})"). Only the shapes matter there, so :meth:`_maybe_symbolic_build` builds
+      from this worker's own part of the batch instead. Keras has no public hook for this step
+      (``Model.build`` does not build the compiled losses and metrics), hence the override of a
+      private method; it keeps Keras' own code path and only changes where the sample batch comes
+      from.
+
+    The layers are shared with ``training_model``, so weight files are interchangeable with it.
+    Call inside ``strategy.scope()``, before ``compile``.
     """
-    inputs, targets = dataset[0]
-    with strategy.scope():
-        training_model._symbolic_build(data_batch=(inputs, targets, None))
-    training_model._maybe_symbolic_build = lambda iterator=None, data_batch=None: None
+    import keras
+    import tensorflow as tf
+
+    class MultiWorkerTrainingModel(keras.Model):
+        def train_step(self, data):
+            return tf.nest.map_structure(_with_worker_axis, super().train_step(data))
+
+        def test_step(self, data):
+            return tf.nest.map_structure(_with_worker_axis, super().test_step(data))
+
+        def _maybe_symbolic_build(self, iterator=None, data_batch=None):
+            if iterator is not None and data_batch is None:
+                local = self.distribute_strategy.experimental_local_results
+                for _, _, batches in iterator:
+                    data_batch = tf.nest.map_structure(lambda value: local(value)[0], next(batches))
+                    break
+            super()._maybe_symbolic_build(data_batch=data_batch)
+
+    return MultiWorkerTrainingModel(training_model.input, training_model.output, name=training_model.name)
+
+
+def _with_worker_axis(value):
+    import tensorflow as tf
+
+    return tf.expand_dims(value, 0)
 
 
 def create_validation_dataset(args):

@@ -10,6 +10,7 @@
   made NaN-safe (an evaluation without any detection has no mean point distance) and resumable;
 - :class:`FillMissingLogs`: puts NaN for metrics of epochs without an evaluation, so that the CSV log
   keeps a fixed set of columns;
+- :func:`any_worker`: the stop decisions every worker of a multi-worker run must share;
 - :func:`check_writable_dir`, :func:`write_json_atomic`, :func:`read_training_state`.
 
 Example:
@@ -158,6 +159,9 @@ class TimeBudget(keras.callbacks.Callback):
     Placed before the evaluation callback, it lets that callback know (``exhausted``) that this
     epoch is the last, so the run still ends with an evaluation and its checkpoints.
 
+    Under a multi-worker strategy the workers stop together, after the epoch where the first of
+    them ran out of time (see :func:`any_worker`).
+
     Args:
         minutes (float | None): the budget; None or 0 disables it.
     """
@@ -175,11 +179,27 @@ class TimeBudget(keras.callbacks.Callback):
         if self.seconds is None or self._start is None:
             return
         elapsed = time.monotonic() - self._start
-        if elapsed >= self.seconds:
+        if any_worker(self.model, elapsed >= self.seconds):
             self.exhausted = True
             self.model.stop_training = True
             print(f"\ntime budget of {self.seconds / 60:.1f} min used up after epoch {epoch + 1} "
                   f"({elapsed / 60:.1f} min): stopping", flush=True)
+
+
+def any_worker(model, flag):
+    """Whether ``flag`` holds on any worker when ``model`` trains under MultiWorkerMirroredStrategy.
+
+    A decision to stop training must be the same on every worker: one that stops alone leaves
+    the others waiting in the next step's collective. Every worker must call this at the same
+    point (it is a collective itself). Without that strategy it returns ``flag``.
+    """
+    import tensorflow as tf
+
+    strategy = getattr(model, "distribute_strategy", None)
+    if not isinstance(strategy, tf.distribute.MultiWorkerMirroredStrategy):
+        return bool(flag)
+    votes = strategy.run(lambda: tf.constant(1.0 if flag else 0.0))
+    return float(strategy.reduce("SUM", votes, axis=None)) > 0.0
 
 
 class LinearWarmup(keras.callbacks.Callback):
