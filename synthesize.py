@@ -105,6 +105,10 @@ VIEW_MARGIN_PX = 2
 MAX_PLACEMENT_TRIES = 200
 MAX_SCENE_TRIES = 50
 POSE_DECIMALS = 8
+# The canonical view of ``max_rotation_deg``: the model z axis points up in the image, tilted 25°
+# towards the camera (the top is seen), and the object is turned 30° about that axis, so that
+# two sides and the top of a box face the camera. Camera frame: x right, y down, z forward.
+CANONICAL_ROTATION = Rotation.from_euler("x", 115.0, degrees=True) * Rotation.from_euler("z", 30.0, degrees=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -577,8 +581,31 @@ def _place(mesh, rotation, camera_matrix, width, height, depth_range, anchor, rn
     return None, None
 
 
-def _random_poses(meshes, camera_matrix, width, height, depth_range, occlusion, rng):
-    rotations = Rotation.random(len(meshes), random_state=rng).as_matrix()
+def random_rotations(count, rng, max_rotation_deg=None):
+    """Model-to-camera rotations: uniform on SO(3), or within ``max_rotation_deg`` of the canonical view.
+
+    With ``max_rotation_deg`` the rotation is ``delta * CANONICAL_ROTATION``, where ``delta`` turns
+    about a uniformly random axis (camera frame) by an angle drawn so that its rotation vector is
+    uniform in the ball of that radius; the angle to the canonical view never exceeds it.
+
+    Args:
+        count (int): how many.
+        rng (np.random.Generator): random numbers.
+        max_rotation_deg (float | None): largest angle to the canonical view; None for SO(3).
+
+    Returns:
+        np.ndarray: (count, 3, 3).
+    """
+    if max_rotation_deg is None:
+        return Rotation.random(count, random_state=rng).as_matrix()
+    axes = rng.normal(size=(count, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.radians(max_rotation_deg) * rng.uniform(size=count) ** (1.0 / 3.0)
+    return (Rotation.from_rotvec(axes * angles[:, None]) * CANONICAL_ROTATION).as_matrix()
+
+
+def _random_poses(meshes, camera_matrix, width, height, depth_range, occlusion, rng, max_rotation_deg=None):
+    rotations = random_rotations(len(meshes), rng, max_rotation_deg)
     translations, placed = [], []
     for mesh, rotation in zip(meshes, rotations):
         anchor = placed[rng.integers(len(placed))] if placed and rng.uniform() < occlusion else None
@@ -602,7 +629,8 @@ def render_scene(objects, instances, camera_matrix, width, height, options, back
         width (int): image width.
         height (int): image height.
         options (dict): ``depth_range`` (mm, mm), ``occlusion`` (probability of placing an
-            instance next to an earlier one) and ``min_visible_fraction``.
+            instance next to an earlier one), ``min_visible_fraction`` and, optionally,
+            ``max_rotation_deg`` (see :func:`random_rotations`).
         backgrounds (_Backgrounds): background photographs.
         rng (np.random.Generator): this image's random numbers.
 
@@ -618,7 +646,8 @@ def render_scene(objects, instances, camera_matrix, width, height, options, back
     light, ambient = _random_light(rng), rng.uniform(*AMBIENT_RANGE)
     for _ in range(MAX_SCENE_TRIES):
         rotations, translations = _random_poses(
-            meshes, camera_matrix, width, height, options["depth_range"], options["occlusion"], rng
+            meshes, camera_matrix, width, height, options["depth_range"], options["occlusion"], rng,
+            options.get("max_rotation_deg"),
         )
         if rotations is None:
             continue
@@ -912,7 +941,9 @@ def split_image_ids(num_images, train_fraction, rng):
     return {int(i) for i in rng.permutation(num_images)[:num_train]}
 
 
-def _check_arguments(layout, num_images, instances_per_object, min_depth, max_depth, occlusion, min_visible_fraction):
+def _check_arguments(
+    layout, num_images, instances_per_object, min_depth, max_depth, occlusion, min_visible_fraction, max_rotation_deg
+):
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     if num_images < 1:
@@ -927,6 +958,8 @@ def _check_arguments(layout, num_images, instances_per_object, min_depth, max_de
         raise ValueError(f"occlusion must be in [0, 1], got {occlusion}")
     if not 0.0 <= min_visible_fraction <= 1.0:
         raise ValueError(f"min_visible_fraction must be in [0, 1], got {min_visible_fraction}")
+    if max_rotation_deg is not None and not 0.0 <= max_rotation_deg <= 180.0:
+        raise ValueError(f"max_rotation_deg must be in [0, 180] or None, got {max_rotation_deg}")
 
 
 class Synthesizer:
@@ -954,9 +987,17 @@ class Synthesizer:
         max_depth=1200.0,
         occlusion=0.3,
         min_visible_fraction=0.5,
+        max_rotation_deg=None,
     ):
         _check_arguments(
-            layout, num_images, instances_per_object, min_depth, max_depth, occlusion, min_visible_fraction
+            layout,
+            num_images,
+            instances_per_object,
+            min_depth,
+            max_depth,
+            occlusion,
+            min_visible_fraction,
+            max_rotation_deg,
         )
         self.root, self.layout, self.num_images = pathlib.Path(out_dir), layout, num_images
         self.width, self.height = width, height
@@ -974,6 +1015,7 @@ class Synthesizer:
             "depth_range": (min_depth, max_depth),
             "occlusion": occlusion,
             "min_visible_fraction": min_visible_fraction,
+            "max_rotation_deg": max_rotation_deg,
         }
         self.backgrounds = _Backgrounds()
 
@@ -1019,7 +1061,9 @@ def synthesize(out_dir, layout="linemod", num_objects=3, num_images=20, seed=0, 
             ``instances_per_object`` (int, 1): instances of every object per image (``bop`` only);
             ``min_depth``, ``max_depth`` (float, 600, 1200): object-origin depth range, mm;
             ``occlusion`` (float, 0.3): probability of placing an instance next to an earlier one;
-            ``min_visible_fraction`` (float, 0.5): every instance keeps this share of its silhouette.
+            ``min_visible_fraction`` (float, 0.5): every instance keeps this share of its silhouette;
+            ``max_rotation_deg`` (float | None, None): rotations within this angle of the canonical
+            view (``CANONICAL_ROTATION``) instead of uniform on SO(3).
 
     Returns:
         dict: ``root``, ``layout``, ``objects`` (id, name, symmetric, diameter), ``symmetric_ids``,
@@ -1119,6 +1163,11 @@ def parse_args(argv=None):
         default=0.5,
         help="minimum visible share of every object's silhouette (default: 0.5)",
     )
+    parser.add_argument(
+        "--max-rotation-deg", type=float, default=None,
+        help="rotations within this angle of a canonical view (upright, top visible) instead of uniform "
+             "over all rotations (default: all rotations)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     return parser.parse_args(argv)
 
@@ -1141,6 +1190,7 @@ def main(argv=None):
         max_depth=args.max_depth,
         occlusion=args.occlusion,
         min_visible_fraction=args.min_visible,
+        max_rotation_deg=args.max_rotation_deg,
         progress=not args.quiet,
     )
     if not args.quiet:

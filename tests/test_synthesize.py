@@ -370,6 +370,52 @@ def test_split_fraction_and_camera_option(tmp_path):
     assert len(synthesize.split_image_ids(20, 0.15, np.random.default_rng(0))) == 3
 
 
+def _rotation_x(degrees):
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rotation_z(degrees):
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _angles_to(rotations, reference):
+    """Geodesic angles in degrees, from the trace of R_ref^T R."""
+    traces = np.einsum("ij,nij->n", reference, rotations)
+    return np.degrees(np.arccos(np.clip((traces - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def test_max_rotation_keeps_poses_near_the_upright_canonical_view(tmp_path):
+    # The canonical view, built by hand: 115° about the camera x axis after 30° about the model z.
+    canonical = _rotation_x(115.0) @ _rotation_z(30.0)
+    np.testing.assert_allclose(synthesize.CANONICAL_ROTATION.as_matrix(), canonical, atol=1e-12)
+    # Its model z axis points up in the image (-y) and towards the camera (-z): the top is seen.
+    assert canonical[1, 2] < -0.85 and canonical[2, 2] < -0.3
+    limit = 30.0
+    synthesize.synthesize(
+        tmp_path / "near", layout="occlusion", num_objects=3, num_images=20, width=160, height=120,
+        min_depth=500, max_depth=700, max_rotation_deg=limit, seed=3,
+    )  # fmt: skip
+    gt = yaml.safe_load((tmp_path / "near" / "data" / "02" / "gt.yml").read_text())
+    rotations = np.array([np.reshape(e["cam_R_m2c"], (3, 3)) for entries in gt.values() for e in entries])
+    assert len(rotations) == 60
+    angles = _angles_to(rotations, canonical)
+    assert angles.max() <= limit + 1e-4
+    # Rotation vectors uniform in the ball: the median angle is limit * 0.5^(1/3) = 23.8°.
+    assert 18.0 < np.median(angles) < 28.0
+    # Without the option the rotations cover SO(3) (uniform: median angle about 126°).
+    synthesize.synthesize(
+        tmp_path / "all", layout="occlusion", num_objects=3, num_images=20, width=160, height=120,
+        min_depth=500, max_depth=700, seed=3,
+    )  # fmt: skip
+    gt = yaml.safe_load((tmp_path / "all" / "data" / "02" / "gt.yml").read_text())
+    rotations = np.array([np.reshape(e["cam_R_m2c"], (3, 3)) for entries in gt.values() for e in entries])
+    assert np.median(_angles_to(rotations, canonical)) > 90.0
+    with pytest.raises(ValueError, match="max_rotation_deg"):
+        synthesize.synthesize(tmp_path / "bad", max_rotation_deg=200.0)
+
+
 def test_main_writes_dataset_and_prints_summary(tmp_path, capsys):
     summary = synthesize.main(
         [
@@ -394,7 +440,8 @@ def test_main_writes_dataset_and_prints_summary(tmp_path, capsys):
         synthesize.main(["--help"])
     assert error.value.code == 0
     help_text = capsys.readouterr().out
-    for option in ("--layout", "--num-objects", "--instances-per-object", "--camera", "--occlusion", "--min-visible"):
+    for option in ("--layout", "--num-objects", "--instances-per-object", "--camera", "--occlusion", "--min-visible",
+                   "--max-rotation-deg"):
         assert option in help_text
 
 
