@@ -10,10 +10,13 @@ start=$(date +%s)
 
 echo "== 1/5 synthesise the dataset"
 rm -rf "$DATA"
-"$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 100 --seed 0 \
-    --train-fraction 0.8 --width 320 --height 240 --min-depth 350 --max-depth 450 --occlusion 0.1
+# Easy on purpose: rotations within 20° of an upright view, depths 390-410 mm, no forced occlusion,
+# 270 training and 30 test images (synthesis takes seconds; more images do not slow training).
+"$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 300 --seed 0 \
+    --train-fraction 0.9 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
+    --max-rotation-deg 20
 
-echo "== 2/5 train φ=0 (recipe cpu-demo: about 11 minutes of training)"
+echo "== 2/5 train φ=0 (recipe cpu-demo: at most 11 minutes of training)"
 "$PY" train.py --recipe cpu-demo --seed 0 --verbose 2 --snapshot-path "$SNAP" \
     --tensorboard-dir "$OUT/tensorboard" --validation-image-save-path "$OUT/validation_images" \
     occlusion "$DATA"
@@ -24,7 +27,10 @@ echo "== 3/5 evaluate"
     --plot "$OUT/add_curve.png" occlusion "$DATA"
 
 echo "== 4/5 inference on the test images"
-"$PY" inference.py --weights "$WEIGHTS" --input "$DATA/data/02/rgb" \
+TEST_IMAGES="$OUT/test_images"
+rm -rf "$TEST_IMAGES"; mkdir -p "$TEST_IMAGES"
+while read -r id; do cp "$DATA/data/02/rgb/$id.png" "$TEST_IMAGES/"; done < "$DATA/data/02/test.txt"
+"$PY" inference.py --weights "$WEIGHTS" --input "$TEST_IMAGES" \
     --camera-file "$DATA/data/02/info.yml" --models-info "$DATA/models/models_info.yml" \
     --output "$OUT/inference" --no-progress
 
@@ -40,6 +46,6 @@ make demo finished in $((end - start)) s. Outputs:
   TensorBoard        $OUT/tensorboard
   validation images  $OUT/validation_images
   evaluation         $OUT/evaluation.json, ADD(-S) curve $OUT/add_curve.png
-  annotated images   $OUT/inference (annotated/, detections.jsonl)
+  annotated images   $OUT/inference (annotated/, detections.jsonl) of $TEST_IMAGES
   SavedModel         $OUT/saved_model
 SUMMARY
