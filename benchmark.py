@@ -178,7 +178,7 @@ class CountControlledModel:
         runtime.set_score_threshold(self.model, threshold_for_count(self.kept_scores, count))
         return runtime.KerasPredictor(self.model)
 
-    def export_for(self, count, backend, folder, threads=None):
+    def export_for(self, count, backend, folder, threads=None, openvino_precision=runtime.OPENVINO_DEFAULT_PRECISION):
         """Exports the model with the threshold for ``count`` and opens it with ``backend``."""
         import export
 
@@ -188,7 +188,7 @@ class CountControlledModel:
             self._saved_models[count] = export.export_saved_model(
                 self.model, os.path.join(folder, f"batch1_saved_model_{count}"), batch_size=1)
         export.export(self.model, backend, path, saved_model=self._saved_models.get(count))
-        return runtime.load_predictor(path, backend=backend, threads=threads)
+        return runtime.load_predictor(path, backend=backend, threads=threads, openvino_precision=openvino_precision)
 
 
 # --------------------------------------------------------------------------------------------
@@ -361,7 +361,8 @@ def run_benchmark(args):
                     else:
                         folder = os.path.join(scratch, model_name)
                         os.makedirs(folder, exist_ok=True)
-                        predictors[model_name, backend, count] = controlled.export_for(count, backend, folder, args.threads)
+                        predictors[model_name, backend, count] = controlled.export_for(
+                            count, backend, folder, args.threads, args.openvino_precision)
         print(f"timing {len(predictors)} configurations, interleaved: {args.warmup} warm-up + {args.runs} runs each",
               flush=True)
         records = time_pipeline(predictors, image_rgb, LINEMOD_CAMERA, args.runs, args.warmup)
@@ -391,7 +392,8 @@ def _counts_for(args, backend):
 def _settings(args):
     return {"phi": args.phi, "input_size": args.input_size, "num_classes": args.num_classes, "runs": args.runs,
             "warmup": args.warmup, "image": args.image or f"random {IMAGE_WIDTH}x{IMAGE_HEIGHT}",
-            "backends": args.backend, "weights": args.weights}
+            "backends": args.backend, "weights": args.weights,
+            "openvino_precision": getattr(args, "openvino_precision", runtime.OPENVINO_DEFAULT_PRECISION)}
 
 
 def _print_progress(entry):
@@ -493,6 +495,9 @@ def build_parser():
     parser.add_argument("--objects", type=int, nargs="+",
                         help="object counts (default: 1..8 for keras, 1 and 8 for exports)")
     parser.add_argument("--no-vanilla", action="store_true", help="skip the vanilla EfficientDet")
+    parser.add_argument("--openvino-precision", choices=("f32", "bf16"), default=runtime.OPENVINO_DEFAULT_PRECISION,
+                        help="OpenVINO inference precision: f32 (default, matches Keras within 1e-3) or bf16 "
+                             "(faster on CPUs with AVX512-BF16/AMX; its 8-bit mantissa is outside the 1e-3 parity of f32)")
     parser.add_argument("--output", default="benchmark_output", help="folder for benchmark.json and the plot")
     return parser
 

@@ -582,6 +582,9 @@ def build_parser():
     parser.add_argument("--translation-scale", type=float,
                         help=f"dataset units per network depth unit (default: training_info.json, else {DEFAULT_TRANSLATION_SCALE:g})")
     parser.add_argument("--threads", type=int, help="CPU threads of the runtime (default: all)")
+    parser.add_argument("--openvino-precision", choices=("f32", "bf16"), default="f32",
+                        help="precision of an OpenVINO .xml model: f32 (default, matches Keras within 1e-3) or "
+                             "bf16 (faster on CPUs with AVX512-BF16/AMX; its 8-bit mantissa is outside the 1e-3 parity of f32)")
     parser.add_argument("--max-frames", type=int, help="stop a video or camera after this many frames")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return parser
@@ -611,7 +614,7 @@ def main(argv=None):
     try:
         predictor = runtime.load_predictor(args.weights, threads=args.threads, phi=args.phi,
                                            num_classes=args.num_classes, input_size=args.input_size,
-                                           score_threshold=threshold)
+                                           score_threshold=threshold, openvino_precision=args.openvino_precision)
     except (runtime.ModelLoadError, FileNotFoundError) as error:
         raise SystemExit(f"inference.py: --weights: {error}") from error
     os.makedirs(args.output, exist_ok=True)
