@@ -168,15 +168,20 @@ class CountControlledModel:
         if calibrate:
             calibrate_batch_norm(training_model, image, camera_parameters)
         self.model = prediction_model
+        self._inputs = (image, camera_parameters)
         self._saved_models = {}  # count -> batch-1 SavedModel shared by the converters
         runtime.set_score_threshold(prediction_model, 0.0)
         outputs = runtime.KerasPredictor(prediction_model).predict(image, camera_parameters)
         self.kept_scores = outputs["scores"][0]
 
-    def predictor_for(self, count):
-        """A fresh KerasPredictor that keeps ``count`` detections (the threshold is traced in)."""
+    def predictor_for(self, count, fold_batch_norm=True):
+        """A fresh KerasPredictor that keeps ``count`` detections (the threshold is traced in);
+        its batch norms folded into the convolutions, as inference.py runs it, unless told not to."""
         runtime.set_score_threshold(self.model, threshold_for_count(self.kept_scores, count))
-        return runtime.KerasPredictor(self.model)
+        predictor = runtime.KerasPredictor(self.model, fold_batch_norm=fold_batch_norm)
+        # Trace now: an unfolded predictor shares self.model, whose threshold the next count changes.
+        predictor.predict(*self._inputs)
+        return predictor
 
     def export_for(self, count, backend, folder, threads=None, openvino_precision=runtime.OPENVINO_DEFAULT_PRECISION):
         """Exports the model with the threshold for ``count`` and opens it with ``backend``."""
@@ -357,7 +362,7 @@ def run_benchmark(args):
             for backend in args.backend:
                 for count in _counts_for(args, backend):
                     if backend == "keras":
-                        predictors[model_name, backend, count] = controlled.predictor_for(count)
+                        predictors[model_name, backend, count] = controlled.predictor_for(count, not args.no_fold_batch_norm)
                     else:
                         folder = os.path.join(scratch, model_name)
                         os.makedirs(folder, exist_ok=True)
@@ -393,7 +398,8 @@ def _settings(args):
     return {"phi": args.phi, "input_size": args.input_size, "num_classes": args.num_classes, "runs": args.runs,
             "warmup": args.warmup, "image": args.image or f"random {IMAGE_WIDTH}x{IMAGE_HEIGHT}",
             "backends": args.backend, "weights": args.weights,
-            "openvino_precision": getattr(args, "openvino_precision", runtime.OPENVINO_DEFAULT_PRECISION)}
+            "openvino_precision": getattr(args, "openvino_precision", runtime.OPENVINO_DEFAULT_PRECISION),
+            "fold_batch_norm": not getattr(args, "no_fold_batch_norm", False)}
 
 
 def _print_progress(entry):
@@ -495,6 +501,10 @@ def build_parser():
     parser.add_argument("--objects", type=int, nargs="+",
                         help="object counts (default: 1..8 for keras, 1 and 8 for exports)")
     parser.add_argument("--no-vanilla", action="store_true", help="skip the vanilla EfficientDet")
+    parser.add_argument("--no-fold-batch-norm", action="store_true",
+                        help="time the Keras models as built, without folding their batch norms into the "
+                             "convolutions (inference.py folds them; folding speeds up the shared backbone and "
+                             "BiFPN, not the pose heads' group norms, so it raises the pose / vanilla ratio)")
     parser.add_argument("--openvino-precision", choices=("f32", "bf16"), default=runtime.OPENVINO_DEFAULT_PRECISION,
                         help="OpenVINO inference precision: f32 (default, matches Keras within 1e-3) or bf16 "
                              "(faster on CPUs with AVX512-BF16/AMX; its 8-bit mantissa is outside the 1e-3 parity of f32)")
