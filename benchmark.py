@@ -162,24 +162,29 @@ class CountControlledModel:
         image (np.ndarray): (1, S, S, 3) preprocessed benchmark image.
         camera_parameters (np.ndarray): (1, 6).
         calibrate (bool): calibrate batch norm first (random weights need it).
+        fold_batch_norm (bool): control a copy with the batch norms folded into the convolutions
+            (``model.fold_batch_normalization``), as inference.py and export.py run it.
     """
 
-    def __init__(self, training_model, prediction_model, image, camera_parameters, calibrate=True):
+    def __init__(self, training_model, prediction_model, image, camera_parameters, calibrate=True,
+                 fold_batch_norm=True):
+        import model as model_lib
+
         if calibrate:
             calibrate_batch_norm(training_model, image, camera_parameters)
-        self.model = prediction_model
+        # Folded once, after calibration: every predictor and export below shares the copy.
+        self.model = model_lib.fold_batch_normalization(prediction_model) if fold_batch_norm else prediction_model
         self._inputs = (image, camera_parameters)
         self._saved_models = {}  # count -> batch-1 SavedModel shared by the converters
-        runtime.set_score_threshold(prediction_model, 0.0)
-        outputs = runtime.KerasPredictor(prediction_model).predict(image, camera_parameters)
+        runtime.set_score_threshold(self.model, 0.0)
+        outputs = runtime.KerasPredictor(self.model, fold_batch_norm=False).predict(image, camera_parameters)
         self.kept_scores = outputs["scores"][0]
 
-    def predictor_for(self, count, fold_batch_norm=True):
-        """A fresh KerasPredictor that keeps ``count`` detections (the threshold is traced in);
-        its batch norms folded into the convolutions, as inference.py runs it, unless told not to."""
+    def predictor_for(self, count):
+        """A fresh KerasPredictor that keeps ``count`` detections (the threshold is traced in)."""
         runtime.set_score_threshold(self.model, threshold_for_count(self.kept_scores, count))
-        predictor = runtime.KerasPredictor(self.model, fold_batch_norm=fold_batch_norm)
-        # Trace now: an unfolded predictor shares self.model, whose threshold the next count changes.
+        predictor = runtime.KerasPredictor(self.model, fold_batch_norm=False)
+        # Trace now: every predictor shares self.model, whose threshold the next count changes.
         predictor.predict(*self._inputs)
         return predictor
 
@@ -346,7 +351,8 @@ def build_controlled(args, pose_heads, image_rgb):
     )
     size = int(prediction_model.inputs[0].shape[1])
     image, camera = prepare_inputs(image_rgb, LINEMOD_CAMERA, size, 1000.0)
-    controlled = CountControlledModel(training_model, prediction_model, image, camera, calibrate=weights is None)
+    controlled = CountControlledModel(training_model, prediction_model, image, camera, calibrate=weights is None,
+                                      fold_batch_norm=not args.no_fold_batch_norm)
     return controlled
 
 
@@ -362,7 +368,7 @@ def run_benchmark(args):
             for backend in args.backend:
                 for count in _counts_for(args, backend):
                     if backend == "keras":
-                        predictors[model_name, backend, count] = controlled.predictor_for(count, not args.no_fold_batch_norm)
+                        predictors[model_name, backend, count] = controlled.predictor_for(count)
                     else:
                         folder = os.path.join(scratch, model_name)
                         os.makedirs(folder, exist_ok=True)

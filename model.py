@@ -590,7 +590,8 @@ def fold_batch_normalization(model):
     convolution with scaled kernels and a bias. Keras 3 runs batch norm as separate multiply and
     add passes over the feature map, while a convolution with a bias fuses with its activation in
     TensorFlow's CPU graph optimiser; at φ=0 this folds 78 of the 108 batch norms (the backbone's
-    and the BiFPN's) and makes the prediction network about 10% faster on a CPU.
+    and the BiFPN's) and makes the φ=0 prediction network 13% faster with pose heads and 18% without on 2 CPU
+    cores (tests/bench/bench_network.py: 137.0 → 119.3 ms and 112.3 → 91.9 ms).
 
     Use it for inference and export only: the copy does not share weights with ``model``, so it
     must be made after training. Outputs equal the original's up to float rounding.
