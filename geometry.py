@@ -271,9 +271,14 @@ def recover_translation_ops(center_xy, tz, fx, fy, px, py):
     from keras import ops
 
     center_xy = ops.convert_to_tensor(center_xy)
-    tx = (center_xy[..., 0] - px) * tz / fx
-    ty = (center_xy[..., 1] - py) * tz / fy
-    return ops.stack([tx, ty, ops.broadcast_to(tz, ops.shape(tx))], axis=-1)
+    tz = ops.expand_dims(ops.convert_to_tensor(tz, center_xy.dtype), -1)
+    dtype = center_xy.dtype
+    principal = ops.stack([ops.convert_to_tensor(px, dtype), ops.convert_to_tensor(py, dtype)], axis=-1)
+    focal = ops.stack([ops.convert_to_tensor(fx, dtype), ops.convert_to_tensor(fy, dtype)], axis=-1)
+    # Whole (..., 2) tensors rather than per-coordinate slices: the same formula in fewer graph
+    # ops, which matters when it runs over all 49k anchors of the prediction graph.
+    txy = (center_xy - principal) * (tz / focal)
+    return ops.concatenate([txy, ops.broadcast_to(tz, ops.shape(txy[..., :1]))], axis=-1)
 
 
 def rotation_z(angle_degrees):

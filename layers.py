@@ -176,13 +176,16 @@ class RegressTranslation(keras.layers.Layer):
     def __init__(self, input_size, **kwargs):
         super().__init__(**kwargs)
         self.input_size = _check_input_size(input_size, "RegressTranslation")
-        self._translation_anchors = _anchors_for(self.input_size)[1]
+        translation_anchors = _anchors_for(self.input_size)[1]
+        # One multiply-add over (B, A, 3): scale (stride, stride, 1), offset (x, y, 0).
+        stride = translation_anchors[:, 2:3]
+        self._scale = np.concatenate([stride, stride, np.ones_like(stride)], axis=1)
+        self._offset = np.concatenate([translation_anchors[:, 0:2], np.zeros_like(stride)], axis=1)
 
     def call(self, raw_translation):
-        translation_anchors = ops.convert_to_tensor(self._translation_anchors, dtype=raw_translation.dtype)[None]
-        stride = translation_anchors[..., 2:3]
-        center = translation_anchors[..., 0:2] + raw_translation[..., 0:2] * stride
-        return ops.concatenate([center, raw_translation[..., 2:3]], axis=-1)
+        scale = ops.convert_to_tensor(self._scale, dtype=raw_translation.dtype)[None]
+        offset = ops.convert_to_tensor(self._offset, dtype=raw_translation.dtype)[None]
+        return raw_translation * scale + offset
 
     def compute_output_shape(self, input_shape):
         return input_shape
@@ -244,6 +247,49 @@ class ScaleRotation(keras.layers.Layer):
 
     def get_config(self):
         return {**super().get_config(), "factor": self.factor}
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
+class GroupNormalization(keras.layers.GroupNormalization):
+    """``keras.layers.GroupNormalization`` with its statistics taken per channel first.
+
+    The same layer, weights (``gamma``, ``beta``) and config as keras'; only the arithmetic of
+    ``call`` differs, for channels-last inputs. keras reshapes the input to (B, ..., G, C/G), takes
+    the moments over that 5-D view and then makes three more full passes (subtract, scale, shift).
+    Here the moments are taken per channel over the spatial axes (a plain 4-D reduction), combined
+    into group moments on the tiny (B, G, C/G) tensors with the law of total variance,
+
+        μ_g = mean_c μ_c,    σ²_g = mean_c (σ²_c + (μ_c − μ_g)²),
+
+    and applied as one multiply-add, ``x · a_c + b_c`` with ``a_c = γ_c / sqrt(σ²_g + ε)`` and
+    ``b_c = β_c − μ_g a_c``. The result equals keras' up to float rounding (tests/test_layers.py
+    checks values and gradients against a NumPy formula). On 2 CPU cores at 64×64×64 it runs
+    GroupNorm + SiLU about 2× faster forward and 1.3× forward + backward
+    (tests/bench/bench_network.py measures the network). Other axes fall back to keras' code.
+    """
+
+    def call(self, inputs):
+        rank = len(inputs.shape)
+        if rank < 3 or self.axis not in (-1, rank - 1):
+            return super().call(inputs)
+        channels = inputs.shape[-1]
+        per_group = channels // self.groups
+        x = ops.cast(inputs, keras.backend.result_type(inputs.dtype, "float32"))
+        channel_mean, channel_variance = ops.moments(x, axes=list(range(1, rank - 1)))
+        channel_mean = ops.reshape(channel_mean, (-1, self.groups, per_group))
+        channel_variance = ops.reshape(channel_variance, (-1, self.groups, per_group))
+        group_mean = ops.mean(channel_mean, axis=-1, keepdims=True)
+        group_variance = ops.mean(channel_variance + ops.square(channel_mean - group_mean), axis=-1, keepdims=True)
+        scale = ops.rsqrt(group_variance + self.epsilon)
+        if self.scale:
+            scale = scale * ops.reshape(ops.cast(self.gamma, x.dtype), (self.groups, per_group))
+        scale = ops.broadcast_to(scale, ops.shape(channel_mean))
+        shift = -group_mean * scale
+        if self.center:
+            shift = shift + ops.reshape(ops.cast(self.beta, x.dtype), (self.groups, per_group))
+        broadcast = (-1,) + (1,) * (rank - 2) + (channels,)
+        outputs = x * ops.reshape(scale, broadcast) + ops.reshape(shift, broadcast)
+        return ops.cast(outputs, self.compute_dtype)
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)

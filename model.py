@@ -279,7 +279,7 @@ def build_class_box_subnets(features, width, depth, num_classes, num_anchors):
 
 def _group_norm_factory(groups):
     def factory(name):
-        return keras.layers.GroupNormalization(groups=groups, epsilon=GN_EPSILON, name=name)
+        return efficientpose_layers.GroupNormalization(groups=groups, epsilon=GN_EPSILON, name=name)
 
     return factory
 

@@ -212,3 +212,46 @@ def test_filter_detections_padded_and_unrolled_nms_agree():
     assert (np.asarray(padded["labels"]) >= 0).sum() > 20  # a real case: many survivors
     for name in padded:
         np.testing.assert_allclose(np.asarray(padded[name]), np.asarray(unrolled[name]), rtol=1e-6, err_msg=name)
+
+
+def _numpy_group_norm(x, groups, gamma, beta, epsilon):
+    """Wu & He 2018, eq. 1-3, written on a (B, ..., G, C/G) view in float64."""
+    shape = x.shape
+    grouped = x.astype(np.float64).reshape(shape[0], -1, groups, shape[-1] // groups)
+    mean = grouped.mean(axis=(1, 3), keepdims=True)
+    variance = grouped.var(axis=(1, 3), keepdims=True)
+    normalised = ((grouped - mean) / np.sqrt(variance + epsilon)).reshape(shape)
+    return normalised * gamma + beta
+
+
+@pytest.mark.parametrize("shape", [(2, 5, 7, 16), (3, 11, 12)])
+def test_group_normalization_matches_numpy_and_keras(tmp_path, shape):
+    import keras
+    import tensorflow as tf
+
+    rng = np.random.default_rng(9)
+    # A large mean against a small spread checks the variance is not E[x²] − E[x]² cancelled.
+    x = (rng.normal(size=shape) * rng.uniform(0.1, 3.0, shape[-1]) + rng.uniform(-20, 20, shape[-1])).astype("float32")
+    kwargs = {"groups": 4, "epsilon": 1e-3}
+    output = run_layer_test(layers.GroupNormalization, kwargs, x, tmp_path)
+    layer = layers.GroupNormalization(**kwargs)
+    reference = keras.layers.GroupNormalization(**kwargs)
+    gamma = rng.uniform(0.5, 1.5, shape[-1]).astype("float32")
+    beta = rng.normal(size=shape[-1]).astype("float32")
+    for norm in (layer, reference):
+        norm.build(x.shape)
+        norm.set_weights([gamma, beta])
+    np.testing.assert_allclose(output, _numpy_group_norm(x, 4, 1.0, 0.0, 1e-3), rtol=1e-4, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(layer(x)), _numpy_group_norm(x, 4, gamma, beta, 1e-3), rtol=1e-4, atol=2e-5)
+
+    # Gradients with respect to the input and both weights agree with keras' own layer.
+    inputs, weight = tf.constant(x), tf.constant(rng.normal(size=shape).astype("float32"))
+
+    def gradients(norm):
+        with tf.GradientTape() as tape:
+            tape.watch(inputs)
+            loss = tf.reduce_sum(tf.sin(norm(inputs)) * weight)
+        return tape.gradient(loss, [inputs, norm.gamma, norm.beta])
+
+    for ours, theirs in zip(gradients(layer), gradients(reference)):
+        np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=1e-3, atol=1e-4)
