@@ -364,14 +364,12 @@ def set_batch_norm_momentum(training_model, momentum):
 
 
 def compile_model(training_model, generator, args):
-    """Adam with the paper's clipnorm, the three losses and their weights."""
-    import keras
-
+    """Adam (``training.FusedAdam``) with the paper's clipnorm, the three losses and their weights."""
     import losses
 
     loss, loss_weights = losses.efficientpose_losses(generator.model_points_array(), loss_weights=args.loss_weights)
     training_model.compile(
-        optimizer=keras.optimizers.Adam(learning_rate=args.lr, clipnorm=ADAM_CLIPNORM),
+        optimizer=training.FusedAdam(learning_rate=args.lr, clipnorm=ADAM_CLIPNORM),
         loss=loss,
         loss_weights=loss_weights,
         run_eagerly=args.run_eagerly,

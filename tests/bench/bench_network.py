@@ -93,12 +93,23 @@ def measure_inference(phi, batch_size, repeats, warmup):
     return {name: 1000.0 * statistics.median(values) for name, values in times.items()}
 
 
+# Positive and ignored anchors per image: a single Linemod-sized object at 512x512 matches some
+# tens of anchors at IoU >= 0.5. Half of the positives are flagged symmetric, so that the ADD and
+# the ADD-S paths of the transformation loss both run.
+POSITIVE_ANCHORS = 64
+IGNORED_ANCHORS = 64
+
+
 def _targets(training_model, batch_size, seed=0):
     import numpy as np
 
     rng = np.random.default_rng(seed)
     num_anchors = training_model.output["classification"].shape[1]
-    state = rng.choice([-1.0, 0.0, 1.0], size=(batch_size, num_anchors, 1), p=[0.01, 0.98, 0.01])
+    state = np.zeros((batch_size, num_anchors, 1))
+    for image_state in state:
+        chosen = rng.choice(num_anchors, POSITIVE_ANCHORS + IGNORED_ANCHORS, replace=False)
+        image_state[chosen[:POSITIVE_ANCHORS]] = 1.0
+        image_state[chosen[POSITIVE_ANCHORS:]] = -1.0
     labels = np.zeros((batch_size, num_anchors, NUM_CLASSES), "float32")
     labels[..., 0] = state[..., 0] == 1
     transformation = np.zeros((batch_size, num_anchors, 11), "float32")
@@ -115,16 +126,20 @@ def _targets(training_model, batch_size, seed=0):
 
 def train_step_child(phi, batch_size, repeats, warmup):
     """Runs train steps in this process; returns median ms and peak RSS (MiB)."""
-    import keras
     import numpy as np
 
     import losses
     import model
+    import train
+    import training
 
     training_model, _ = model.build_EfficientPose(phi, NUM_CLASSES, freeze_bn=True)
     model_points = np.random.default_rng(0).normal(0, 50, (NUM_CLASSES, 500, 3)).astype("float32")
     loss, loss_weights = losses.efficientpose_losses(model_points)
-    training_model.compile(optimizer=keras.optimizers.Adam(1e-4), loss=loss, loss_weights=loss_weights)
+    # The optimiser of train.py: Adam (fused update) at lr 1e-4 with clipnorm 0.001.
+    training_model.compile(
+        optimizer=training.FusedAdam(1e-4, clipnorm=train.ADAM_CLIPNORM), loss=loss, loss_weights=loss_weights
+    )
     size = training_model.inputs[0].shape[1]
     image, camera = _inputs(batch_size, size)
     targets = _targets(training_model, batch_size)

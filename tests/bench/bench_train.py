@@ -19,6 +19,7 @@ Usage::
 import argparse
 import os
 import resource
+import subprocess
 import sys
 import time
 
@@ -31,6 +32,10 @@ import numpy as np
 ORIGINAL_MEDIAN_MS = 590.0
 ORIGINAL_PEAK_RSS_GB = 2.5
 MAX_LOADER_SLOWDOWN = 1.10
+# Distinct pre-generated batches, cycled (a few suffice: the step time does not depend on the
+# image, and each batch holds ~8 MB of targets that would otherwise inflate the peak RSS).
+CACHED_BATCHES = 4
+ROUNDS = 2
 
 
 def parse_args(argv=None):
@@ -67,12 +72,21 @@ class StepTimer:
         return np.diff(stamps)[skip:] * 1000.0
 
 
+def _first_batches(train, generator, count):
+    loader = train._epoch_dataset(generator, 0, 1, False, 10)
+    return [loader[index] for index in range(count)]
+
+
 def _cached_dataset(batches):
     import keras
 
     class _Cached(keras.utils.PyDataset):
         def __init__(self):
             super().__init__(workers=1)
+
+        @property
+        def num_batches(self):
+            return None  # endless: cycles through ``batches``
 
         def __len__(self):
             return len(batches)
@@ -85,12 +99,14 @@ def _cached_dataset(batches):
 
 def main(argv=None):
     args = parse_args(argv)
-    import synthesize
     import train
 
     root = os.path.join(args.out, "dataset")
     if not os.path.isdir(os.path.join(root, "data")):
-        synthesize.synthesize(root, layout="linemod", num_objects=1, num_images=24, seed=0, train_fraction=0.5)
+        # In a subprocess, so that rendering does not count in this process' peak RSS.
+        subprocess.run([sys.executable, "-c", "import sys, synthesize; synthesize.synthesize(sys.argv[1], "
+                        "layout='linemod', num_objects=1, num_images=24, seed=0, train_fraction=0.5)", root],
+                       check=True, cwd=REPO_ROOT)
     train_argv = ["--input-size", str(args.input_size), "--batch-size", str(args.batch_size), "--seed", "0",
                   "--workers", str(args.workers)]
     if args.no_freeze_bn:
@@ -106,23 +122,30 @@ def main(argv=None):
     training_model, _ = train.build_models(train_args, generator.num_classes())
     train.compile_model(training_model, generator, train_args)
 
-    total = args.warmup + args.steps
-    loader = train._epoch_dataset(generator, 0, 1, False, 10)
-    batches = [loader[i] for i in range(total + 1)]
+    # Trace and warm up first, then time the two feeds alternately in ROUNDS rounds, so that a
+    # slow start or a drifting background load does not favour one of them.
+    cached = _cached_dataset([loader_batch for loader_batch in _first_batches(train, generator, CACHED_BATCHES)])
     timer = StepTimer()
     trace_start = time.perf_counter()
-    training_model.fit(_cached_dataset(batches), steps_per_epoch=total + 1, epochs=1, verbose=0,
-                       callbacks=[timer.callback], shuffle=False)
-    trace_s = timer.stamps[0] - trace_start
-    cached_ms = timer.intervals_ms(skip=args.warmup)
-
-    threaded = train._epoch_dataset(generator, total + 1, args.workers, False, 10)
-    timer = StepTimer()
-    training_model.fit(threaded, steps_per_epoch=total + 1, epochs=1, verbose=0, callbacks=[timer.callback],
+    training_model.fit(cached, steps_per_epoch=args.warmup + 1, epochs=1, verbose=0, callbacks=[timer.callback],
                        shuffle=False)
-    workers_ms = timer.intervals_ms(skip=args.warmup)
+    trace_s = timer.stamps[0] - trace_start
+    cached_ms, workers_ms = [], []
+    steps_per_round = max(1, args.steps // ROUNDS)
+    for round_index in range(ROUNDS):
+        timer = StepTimer()
+        training_model.fit(cached, steps_per_epoch=steps_per_round + 1, epochs=1, verbose=0,
+                           callbacks=[timer.callback], shuffle=False)
+        cached_ms.extend(timer.intervals_ms(skip=0))
+        threaded = train._epoch_dataset(generator, round_index * (steps_per_round + 1), args.workers, False, 10)
+        timer = StepTimer()
+        training_model.fit(threaded, steps_per_epoch=steps_per_round + 1, epochs=1, verbose=0,
+                           callbacks=[timer.callback], shuffle=False)
+        workers_ms.extend(timer.intervals_ms(skip=0))
+    cached_ms, workers_ms = np.asarray(cached_ms), np.asarray(workers_ms)
 
-    peak_rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    peak_rss_bytes = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak_rss_gb = peak_rss_bytes / 1e9
     cached_median = float(np.median(cached_ms))
     workers_median = float(np.median(workers_ms))
     ratio = workers_median / cached_median
@@ -135,7 +158,7 @@ def main(argv=None):
           f"(min {workers_ms.min():.0f}, max {workers_ms.max():.0f}); ratio {ratio:.3f} "
           f"({'OK' if ratio <= MAX_LOADER_SLOWDOWN else 'over'} the {MAX_LOADER_SLOWDOWN:.2f} limit)")
     print(f"single-image load + augmentation + targets: {_load_time_ms(generator):.0f} ms")
-    print(f"peak RSS {peak_rss_gb:.2f} GB (original: {ORIGINAL_PEAK_RSS_GB} GB)")
+    print(f"peak RSS {peak_rss_gb:.2f} GB = {peak_rss_bytes / 2**20:.0f} MiB (original: {ORIGINAL_PEAK_RSS_GB} GB)")
     return {"cached_median_ms": cached_median, "workers_median_ms": workers_median, "ratio": ratio,
             "peak_rss_gb": peak_rss_gb, "trace_s": trace_s}
 
