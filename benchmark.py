@@ -175,7 +175,8 @@ class CountControlledModel:
         # Folded once, after calibration: every predictor and export below shares the copy.
         self.model = model_lib.fold_batch_normalization(prediction_model) if fold_batch_norm else prediction_model
         self._inputs = (image, camera_parameters)
-        self._saved_models = {}  # count -> batch-1 SavedModel shared by the converters
+        self._saved_models = {}  # threshold -> batch-1 SavedModel shared by the converters
+        self._backend_scores = {}  # (backend, precision) -> that runtime's kept scores at threshold 0
         runtime.set_score_threshold(self.model, 0.0)
         outputs = runtime.KerasPredictor(self.model, fold_batch_norm=False).predict(image, camera_parameters)
         self.kept_scores = outputs["scores"][0]
@@ -189,16 +190,37 @@ class CountControlledModel:
         return predictor
 
     def export_for(self, count, backend, folder, threads=None, openvino_precision=runtime.OPENVINO_DEFAULT_PRECISION):
-        """Exports the model with the threshold for ``count`` and opens it with ``backend``."""
+        """Exports the model with the threshold for ``count`` and opens it with ``backend``.
+
+        The threshold comes from the Keras model's scores. A runtime whose scores differ by more
+        than the gap around the threshold (OpenVINO at bf16 precision) returns another count; the
+        threshold is then chosen again from that runtime's own scores, read from an export at
+        threshold 0, so that every timed configuration returns exactly ``count`` detections.
+        """
+        def open_export(threshold, name):
+            runtime.set_score_threshold(self.model, threshold)
+            path = os.path.join(folder, f"{backend}_{name}{export.DEFAULT_EXTENSIONS[backend]}")
+            if backend != "saved_model" and threshold not in self._saved_models:
+                self._saved_models[threshold] = export.export_saved_model(
+                    self.model, os.path.join(folder, f"batch1_saved_model_{len(self._saved_models)}"), batch_size=1)
+            export.export(self.model, backend, path, saved_model=self._saved_models.get(threshold))
+            return runtime.load_predictor(path, backend=backend, threads=threads, openvino_precision=openvino_precision)
+
+        def detections(predictor):
+            return int(np.sum(predictor.predict(*self._inputs)["scores"][0] >= 0))
+
         import export
 
-        runtime.set_score_threshold(self.model, threshold_for_count(self.kept_scores, count))
-        path = os.path.join(folder, f"{backend}_{count}{export.DEFAULT_EXTENSIONS[backend]}")
-        if backend != "saved_model" and count not in self._saved_models:
-            self._saved_models[count] = export.export_saved_model(
-                self.model, os.path.join(folder, f"batch1_saved_model_{count}"), batch_size=1)
-        export.export(self.model, backend, path, saved_model=self._saved_models.get(count))
-        return runtime.load_predictor(path, backend=backend, threads=threads, openvino_precision=openvino_precision)
+        predictor = open_export(threshold_for_count(self.kept_scores, count), str(count))
+        if detections(predictor) == count:
+            return predictor
+        key = (backend, openvino_precision)
+        if key not in self._backend_scores:
+            self._backend_scores[key] = open_export(0.0, "all").predict(*self._inputs)["scores"][0]
+        predictor = open_export(threshold_for_count(self._backend_scores[key], count), f"{count}_own_scores")
+        if detections(predictor) != count:
+            raise CalibrationError(f"{backend}: no threshold keeps exactly {count} detections in repeated runs")
+        return predictor
 
 
 # --------------------------------------------------------------------------------------------
