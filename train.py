@@ -373,6 +373,10 @@ def compile_model(training_model, generator, args):
         loss=loss,
         loss_weights=loss_weights,
         run_eagerly=args.run_eagerly,
+        # keras' "auto" turns XLA on wherever a GPU is visible. The transformation loss gathers the
+        # positive anchors into dynamic shapes (tf.where), which XLA does not compile, and on CPU XLA
+        # runs the step about 10x slower than the plain graph.
+        jit_compile=False,
     )
 
 

@@ -236,3 +236,31 @@ def test_fused_adam_matches_numpy_and_keras_adam(clipnorm):
         paths.append([(v.path.split("/", 1)[1], tuple(v.shape)) for v in optimizer.variables])
     # The same optimiser variables as keras' Adam (weight files store them by position).
     assert paths[0] == paths[1] and len(paths[0]) == 4
+
+
+def test_compile_model_keeps_xla_off_where_keras_would_turn_it_on(monkeypatch):
+    """keras' jit_compile="auto" enables XLA when a GPU is visible; the train step must not use it."""
+    import types
+
+    import keras
+    import tensorflow as tf
+
+    real = tf.config.list_physical_devices
+    fake_gpu = types.SimpleNamespace(name="/physical_device:GPU:0", device_type="GPU")
+    monkeypatch.setattr(tf.config, "list_physical_devices", lambda kind=None: real(kind) + [fake_gpu])
+
+    def tiny_model():
+        inputs = keras.Input((4,))
+        return keras.Model(inputs, {"classification": keras.layers.Dense(2)(inputs)})
+
+    reference = tiny_model()
+    reference.compile(optimizer="adam", loss="mse")
+    assert reference.jit_compile is True  # what keras alone would do on this "GPU machine"
+
+    generator = types.SimpleNamespace(model_points_array=lambda: np.zeros((1, 8, 3), "float32"))
+    args = train.parse_args(["linemod", "/data", "--object-id", "1"])
+    model = tiny_model()
+    train.compile_model(model, generator, args)
+    assert model.jit_compile is False
+    assert isinstance(model.optimizer, training.FusedAdam)
+    assert model.optimizer.clipnorm == train.ADAM_CLIPNORM
