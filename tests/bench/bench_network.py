@@ -24,6 +24,10 @@ sys.path.insert(0, str(REPO_ROOT))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 NUM_CLASSES = 8
+# Issue 4's references, measured on the same 2 cores (φ=0, median of 20 under tf.function, with NMS;
+# neither installs here, so they are printed beside this run's figures, not rerun).
+REFERENCE_MS = {"original EfficientPose (TF 2.21)": (125.0, 95.0), "PAZ port": (130.0, None)}
+REFERENCE_TRAIN_STEP_MS, REFERENCE_TRAIN_PEAK_RSS_GB = 590.0, 2.5
 
 
 def _inputs(batch_size, input_size, seed=0):
@@ -183,11 +187,19 @@ def main(argv=None):
         pose, vanilla = inference[f"pose_{variant}"], inference[f"vanilla_{variant}"]
         print(f"prediction network, {label}, median of {args.repeats}: with pose heads {pose:.1f} ms, "
               f"vanilla EfficientDet {vanilla:.1f} ms, pose / vanilla {pose / vanilla:.2f}x")
+    if args.phi == 0 and args.batch_size == 1:
+        for name, (pose, vanilla) in REFERENCE_MS.items():
+            vanilla_text = f", vanilla {vanilla:.0f} ms ({pose / vanilla:.2f}x)" if vanilla else ""
+            print(f"  reference, {name}: with pose heads {pose:.0f} ms{vanilla_text}; this run's folded network is "
+                  f"{'faster' if inference['pose_folded'] < pose else 'slower'}")
     if not args.skip_train:
         train = measure_train_step(args.phi, args.batch_size, args.train_repeats, 2)
-        print(f"train step: {train['train_step_ms']:.0f} ms (median of {args.train_repeats})")
-        print(f"peak RSS of a train step (subprocess): {train['peak_rss_mib']:.0f} MiB "
-              f"(after build+compile, before the first step: {train['rss_before_first_step_mib']:.0f} MiB)")
+        print(f"train step (train.py's FusedAdam, clipnorm 0.001; {POSITIVE_ANCHORS} positive anchors): "
+              f"{train['train_step_ms']:.0f} ms (median of {args.train_repeats}); reference, original: "
+              f"{REFERENCE_TRAIN_STEP_MS:.0f} ms")
+        print(f"peak RSS of a train step (subprocess): {train['peak_rss_mib']:.0f} MiB = "
+              f"{train['peak_rss_mib'] * 2**20 / 1e9:.2f} GB (after build+compile, before the first step: "
+              f"{train['rss_before_first_step_mib']:.0f} MiB); reference, original: {REFERENCE_TRAIN_PEAK_RSS_GB} GB")
     return 0
 
 
