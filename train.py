@@ -90,9 +90,9 @@ RECIPES = {
     # make demo (scripts/demo.sh): learn a small, easy synthetic Occlusion-layout dataset (3 objects,
     # 270 training / 30 test images, rotations within 20° of an upright view, depth 390-410 mm) in
     # 14 epochs of 25 steps, evaluated after every epoch, with an 11-minute cap. Measured on 2 cores
-    # (seed 0, 11.0 min of training): test ADD(-S) mug 53%, vase* (ADD-S) 77%, lblock 37%, box mAP
-    # 1.00. The pose errors it reaches (rotation 15°, depth 5 mm) are what always answering the
-    # upright view at 400 mm gives: detection and the 2D centre are learned, rotation is not yet.
+    # (seed 0, all 14 epochs in 10.8 min with the evaluations): test ADD(-S) mug 43%, vase* (ADD-S)
+    # 77%, lblock 37%, box mAP 0.97, rotation error 15°, translation error 11 mm. Detection and the
+    # 2D centre are learned; rotation and depth only as coarsely as the narrow ranges let pass.
     "cpu-demo": {**_OVERFIT_RECIPE, "epochs": 14, "eval_every": 1, "time_budget": 11.0},
 }
 
