@@ -219,7 +219,7 @@ class CountControlledModel:
             self._backend_scores[key] = open_export(0.0, "all").predict(*self._inputs)["scores"][0]
         predictor = open_export(threshold_for_count(self._backend_scores[key], count), f"{count}_own_scores")
         if detections(predictor) != count:
-            raise CalibrationError(f"{backend}: no threshold keeps exactly {count} detections in repeated runs")
+            raise CalibrationError(f"{backend}: no threshold keeps exactly {count} detections, even one chosen from its own scores")
         return predictor
 
 

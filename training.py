@@ -45,7 +45,7 @@ class FusedAdam(keras.optimizers.Adam):
         m ← β₁ m + (1 − β₁) g,    v ← β₂ v + (1 − β₂) g²,
         θ ← θ − lr · sqrt(1 − β₂ᵗ) / (1 − β₁ᵗ) · m / (sqrt(v) + ε),
 
-    which is keras' update (tests/test_training.py checks both against NumPy). The smaller graph
+    which is keras' update (tests/test_train.py checks both against NumPy). The smaller graph
     takes less time and memory to build and run (tests/bench/bench_train.py measures the step).
     AMSGrad and other backends fall back to keras' code.
     """

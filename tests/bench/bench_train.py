@@ -124,7 +124,7 @@ def main(argv=None):
 
     # Trace and warm up first, then time the two feeds alternately in ROUNDS rounds, so that a
     # slow start or a drifting background load does not favour one of them.
-    cached = _cached_dataset([loader_batch for loader_batch in _first_batches(train, generator, CACHED_BATCHES)])
+    cached = _cached_dataset(_first_batches(train, generator, CACHED_BATCHES))
     timer = StepTimer()
     trace_start = time.perf_counter()
     training_model.fit(cached, steps_per_epoch=args.warmup + 1, epochs=1, verbose=0, callbacks=[timer.callback],
