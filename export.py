@@ -22,13 +22,13 @@ Example:
 """
 import argparse
 import os
-import shutil
 import sys
 import tempfile
 import time
 
 import numpy as np
 
+import outputs
 import runtime
 
 FORMATS = ("saved_model", "tflite", "onnx", "openvino")
@@ -257,8 +257,64 @@ def _require(*modules):
     return loaded[0]
 
 
-def export(prediction_model, export_format, output, saved_model=None):
-    """Exports in one of ``FORMATS``.
+def is_previous_export(path, export_format):
+    """True when ``path`` is an export of ``export_format`` (which a rerun may replace).
+
+    Args:
+        path (str): an existing file or folder.
+        export_format (str): one of ``FORMATS``.
+
+    Returns:
+        bool: a SavedModel folder (``saved_model.pb`` and nothing foreign beside it), or a file with
+        the format's extension and signature (TFLite ``TFL3``, an OpenVINO ``<net`` XML, an ONNX
+        protobuf starting with its ``ir_version`` field).
+    """
+    if export_format == "saved_model":
+        if not os.path.isdir(path) or not os.path.isfile(os.path.join(path, "saved_model.pb")):
+            return False
+        known = {"saved_model.pb", "variables", "assets", "fingerprint.pb", "keras_metadata.pb",
+                 runtime.TRAINING_INFO_FILENAME}
+        return set(os.listdir(path)) <= known
+    if not os.path.isfile(path) or not path.endswith(DEFAULT_EXTENSIONS[export_format]):
+        return False
+    with open(path, "rb") as file:
+        head = file.read(512)
+    if export_format == "tflite":
+        return head[4:8] == b"TFL3"
+    if export_format == "openvino":
+        return head.lstrip().startswith(b"<?xml") and b"<net" in head
+    return head[:1] == b"\x08"
+
+
+def resolve_output(output, export_format, weights=None):
+    """The file or folder to write: ``output``, or a file inside it when it is an existing folder.
+
+    ``--output DIR`` works for every format: a file format writes ``DIR/<weights stem><ext>`` (or
+    ``DIR/model<ext>``) when ``DIR`` is an existing folder that is not a SavedModel, or ends with a
+    path separator.
+
+    Args:
+        output (str): the ``--output`` argument.
+        export_format (str): one of ``FORMATS``.
+        weights (str | None): the source model, for the file name.
+
+    Returns:
+        str: the path.
+    """
+    output = os.fspath(output)
+    into_folder = output.endswith(os.sep) or (os.path.isdir(output) and not is_previous_export(output, "saved_model"))
+    if export_format == "saved_model" or not into_folder:
+        return output
+    stem = os.path.basename(_default_output(weights, export_format)) if weights else "model" + DEFAULT_EXTENSIONS[export_format]
+    return os.path.join(output, stem)
+
+
+def export(prediction_model, export_format, output, saved_model=None, overwrite=False):
+    """Exports in one of ``FORMATS``, safely.
+
+    The export is written to a temporary path beside ``output`` and renamed into place when
+    complete: a failed export leaves any previous one whole. An existing ``output`` that is not a
+    previous export of the same format is refused unless ``overwrite``.
 
     Args:
         prediction_model (keras.Model): the Keras prediction model.
@@ -266,19 +322,22 @@ def export(prediction_model, export_format, output, saved_model=None):
         output (str): the file or directory to write.
         saved_model (str | None): for tflite, onnx and openvino, an existing batch-1 SavedModel of
             the same model to convert instead of exporting one (saves the trace).
+        overwrite (bool): replace an existing ``output`` of any kind.
 
     Returns:
         str: the written path.
+
+    Raises:
+        outputs.OutputError: ``output`` exists and is not a previous export of this format.
     """
     if export_format not in EXPORTERS:
         raise ValueError(f"unknown export format {export_format!r}; choose from {FORMATS}")
-    parent = os.path.dirname(os.path.abspath(output))
-    os.makedirs(parent, exist_ok=True)
-    if export_format == "saved_model":
-        if os.path.exists(output):
-            shutil.rmtree(output)
-        return export_saved_model(prediction_model, output)
-    return EXPORTERS[export_format](prediction_model, output, saved_model=saved_model)
+    with outputs.atomic_output(output, lambda path: is_previous_export(path, export_format), overwrite) as staged:
+        if export_format == "saved_model":
+            export_saved_model(prediction_model, staged)
+        else:
+            EXPORTERS[export_format](prediction_model, staged, saved_model=saved_model)
+    return os.fspath(output)
 
 
 def parity_inputs(input_size, seed=0, image=None):
@@ -386,7 +445,12 @@ def _parse_args(argv):
     parser.add_argument("--weights", required=True,
                         help="Keras model (.keras) or weights (.weights.h5, with --phi and --num-classes)")
     parser.add_argument("--format", required=True, choices=FORMATS, dest="export_format")
-    parser.add_argument("--output", help="file or directory to write (default: beside the weights)")
+    parser.add_argument("--output",
+                        help="file or folder to write; an existing folder receives the file inside it for the "
+                             "file formats (default: beside the weights)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing --output that is not a previous export of this format "
+                             "(without it such an output is refused and left untouched)")
     parser.add_argument("--phi", type=int, help="φ, for weights files")
     parser.add_argument("--num-classes", type=int, help="number of classes, for weights files")
     parser.add_argument("--input-size", type=int, help="input side S, for weights files (default: φ's)")
@@ -424,15 +488,24 @@ def _verify_image(path, prediction_model):
 def main(argv=None):
     """Command-line entry point; returns 0 on success (parity included unless ``--no-verify``)."""
     args = _parse_args(argv)
+    # Output and inputs are checked before the model is built: a refusal costs no time.
+    output = resolve_output(args.output or _default_output(args.weights, args.export_format), args.export_format,
+                            args.weights)
+    try:
+        outputs.check_output(output, lambda path: is_previous_export(path, args.export_format), args.overwrite)
+    except outputs.OutputError as error:
+        raise SystemExit(str(error)) from error
+    if args.verify_image is not None and not os.path.isfile(args.verify_image):
+        raise SystemExit(f"--verify-image {args.verify_image}: no such file")
     try:
         prediction_model = runtime.load_keras_model(
             args.weights, args.phi, args.num_classes, args.input_size, args.score_threshold
         )
     except (runtime.ModelLoadError, FileNotFoundError) as error:
         raise SystemExit(f"--weights: {error}") from error
-    output = args.output or _default_output(args.weights, args.export_format)
+    verify_image = _verify_image(args.verify_image, prediction_model)
     start = time.perf_counter()
-    export(prediction_model, args.export_format, output)
+    export(prediction_model, args.export_format, output, overwrite=args.overwrite)
     print(f"exported {args.export_format} to {output} in {time.perf_counter() - start:.1f} s")
     copied = runtime.copy_training_info(args.weights, output)
     if copied:
@@ -440,7 +513,7 @@ def main(argv=None):
     if not args.no_verify:
         try:
             report = verify(prediction_model, output, args.export_format, args.threads,
-                            image=_verify_image(args.verify_image, prediction_model))
+                            image=verify_image)
         except ExportError as error:
             print(f"export check FAILED: {error}", file=sys.stderr)
             return 1

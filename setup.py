@@ -54,6 +54,7 @@ setup(
         "layers",
         "losses",
         "model",
+        "outputs",
         "runtime",
         "synthesize",
         "train",

@@ -10,6 +10,7 @@ import benchmark
 import export
 import inference
 import model as model_lib
+import outputs
 import runtime
 
 INPUT_SIZE = 128
@@ -197,3 +198,24 @@ def _models_info(folder):
            "size_z": 80.0}
     path.write_text(json.dumps({"1": box, "5": box, "6": box}))
     return path
+
+
+def test_export_replaces_only_with_overwrite_and_keeps_the_old_export_on_failure(calibrated, monkeypatch):
+    folder = calibrated["folder"] / "users_folder"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("precious")
+    with pytest.raises(outputs.OutputError, match="users_folder"):
+        export.export(calibrated["model"], "saved_model", str(folder))
+    assert (folder / "notes.txt").read_text() == "precious"
+    export.export(calibrated["model"], "saved_model", str(folder), overwrite=True)
+    assert export.is_previous_export(str(folder), "saved_model")
+    before = sorted(p.name for p in folder.iterdir())
+
+    def crash(*args, **kwargs):
+        raise RuntimeError("converter crashed midway")
+
+    monkeypatch.setattr(export, "export_saved_model", crash)
+    with pytest.raises(RuntimeError, match="midway"):
+        export.export(calibrated["model"], "saved_model", str(folder))
+    assert sorted(p.name for p in folder.iterdir()) == before
+    _check_parity(calibrated, str(folder), None)
