@@ -25,7 +25,8 @@ readers read both:
 
     camera.json, models/obj_0000NN.ply, models/models_info.json, models/objects.json,
     test_targets_bop19.json (the test split),
-    train/000000/ and test/000000/, each with rgb/IIIIII.png,
+    train/000000/ and test/000000/, each with rgb/IIIIII.png, depth/IIIIII.png (uint16,
+    mm = value * depth_scale of scene_camera.json, 0 on the background),
     mask/IIIIII_KKKKKK.png and mask_visib/IIIIII_KKKKKK.png (K: instance index within the image),
     scene_gt.json, scene_camera.json, scene_gt_info.json
 
@@ -87,6 +88,9 @@ LMO_MASK_VALUES = (21, 106, 128, 170, 191, 213, 234, 255)
 MAX_OBJECTS = 50
 OCCLUSION_FOLDER = "02"
 BOP_SCENE_ID = 0
+# BOP stores depth as uint16 PNGs, depth in mm = value * depth_scale. 0.1 mm steps (as YCB-V and
+# T-LESS) keep the quantisation far below VSD's 15 mm tolerance and reach 6.5 m.
+BOP_DEPTH_SCALE = 0.1
 
 # Object sizes like Linemod's (diameters of 102-261 mm in LM-O).
 MIN_DIAMETER_MM = 60.0
@@ -373,11 +377,14 @@ class RenderResult:
         image (np.ndarray): (H, W, 3) uint8 RGB.
         masks (np.ndarray): (N, H, W) bool full silhouettes, one per instance.
         visible_masks (np.ndarray): (N, H, W) bool, where each instance is the nearest surface.
+        depth (np.ndarray | None): (H, W) float64 z of the nearest surface in mm, 0 where no
+            object covers the pixel (a depth sensor's "missing" value, as in BOP).
     """
 
     image: np.ndarray
     masks: np.ndarray
     visible_masks: np.ndarray
+    depth: np.ndarray = None
 
 
 def _fragments(mesh, rotation, translation, camera_matrix, width, height):
@@ -485,7 +492,37 @@ def render(meshes, rotations, translations, camera_matrix, width, height, backgr
         image[pixel[mine]] = np.clip(np.rint(shaded), 0, 255).astype(np.uint8)
     visible = labels[None, :] == np.arange(num_instances)[:, None]
     shape = (num_instances, height, width)
-    return RenderResult(image.reshape(height, width, 3), masks.reshape(shape), visible.reshape(shape))
+    depth_image = np.where(np.isfinite(depth_buffer), depth_buffer, 0.0).reshape(height, width)
+    return RenderResult(image.reshape(height, width, 3), masks.reshape(shape), visible.reshape(shape), depth_image)
+
+
+def render_depth(points, faces, rotation, translation, camera_matrix, width, height):
+    """Z-buffer depth image of one posed mesh, with the rasteriser that draws the datasets.
+
+    The VSD pose error (eval/bop_metrics.py) compares such renders with a scene's depth image;
+    using the same rasteriser as the synthetic depth keeps a ground-truth pose at zero error.
+
+    Args:
+        points (np.ndarray): (V, 3) model vertices.
+        faces (np.ndarray): (F, 3) triangles, counter-clockwise seen from outside (back faces
+            are culled).
+        rotation (np.ndarray): (3, 3) model -> camera.
+        translation (np.ndarray): (3,) in the unit of ``points``.
+        camera_matrix (np.ndarray): (3, 3).
+        width (int): image width in pixels.
+        height (int): image height in pixels.
+
+    Returns:
+        np.ndarray: (H, W) float64 depth (z) in the unit of ``points``, 0 where the mesh is absent.
+    """
+    mesh = Mesh(np.asarray(points, np.float64), np.asarray(faces, np.int64), colors=None, normals=None)
+    pixel, depth, _, _ = _fragments(
+        mesh, np.asarray(rotation, np.float64), np.asarray(translation, np.float64).reshape(3), camera_matrix,
+        width, height,
+    )  # fmt: skip
+    buffer = np.full(height * width, np.inf)
+    np.minimum.at(buffer, pixel, depth)
+    return np.where(np.isfinite(buffer), buffer, 0.0).reshape(height, width)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -816,7 +853,7 @@ class BopWriter:
         self.width, self.height = width, height
         self.scenes = []
         for split in ("train", "test"):
-            for sub in ("rgb", "mask", "mask_visib"):
+            for sub in ("rgb", "depth", "mask", "mask_visib"):
                 (self._scene_dir(split) / sub).mkdir(parents=True, exist_ok=True)
         (root / "models").mkdir(parents=True, exist_ok=True)
 
@@ -826,6 +863,7 @@ class BopWriter:
     def add(self, scene, result):
         folder = self._scene_dir("train" if scene.train else "test")
         _write_bytes(folder / "rgb" / f"{scene.image_id:06d}.png", _png(result.image))
+        _write_bytes(folder / "depth" / f"{scene.image_id:06d}.png", _png(_depth_png_values(result.depth)))
         for index in range(len(scene.object_ids)):
             name = f"{scene.image_id:06d}_{index:06d}.png"
             _write_bytes(folder / "mask" / name, _png(result.masks[index].astype(np.uint8) * 255))
@@ -844,7 +882,7 @@ class BopWriter:
         camera = {
             "cx": cx,
             "cy": cy,
-            "depth_scale": 1.0,
+            "depth_scale": BOP_DEPTH_SCALE,
             "fx": fx,
             "fy": fy,
             "height": self.height,
@@ -875,13 +913,13 @@ class BopWriter:
                 }
                 for index, object_id in enumerate(scene.object_ids)
             ]
-            scene_camera[key] = {"cam_K": _camera_k_list(self.camera_matrix), "depth_scale": 1.0}
+            scene_camera[key] = {"cam_K": _camera_k_list(self.camera_matrix), "depth_scale": BOP_DEPTH_SCALE}
             scene_gt_info[key] = [
                 {
                     "bbox_obj": [int(v) for v in scene.boxes[index]],
                     "bbox_visib": [int(v) for v in scene.visible_boxes[index]],
                     "px_count_all": int(scene.pixel_counts[index]),
-                    # No depth image: every silhouette pixel counts as valid.
+                    # The depth image has a value on every silhouette pixel: all are valid.
                     "px_count_valid": int(scene.pixel_counts[index]),
                     "px_count_visib": int(scene.visible_pixel_counts[index]),
                     "visib_fract": float(scene.visible_pixel_counts[index] / scene.pixel_counts[index]),
@@ -904,6 +942,11 @@ class BopWriter:
             lines.append(f'  "{object_id}": {json.dumps(entry)}')
         _write_text(models_dir / "models_info.json", "{\n" + ",\n".join(lines) + "\n}\n")
         _write_objects_json(models_dir, self.objects)
+
+
+def _depth_png_values(depth):
+    """Depth in mm as BOP's uint16 PNG values (``value * BOP_DEPTH_SCALE`` mm)."""
+    return np.clip(np.rint(depth / BOP_DEPTH_SCALE), 0, np.iinfo(np.uint16).max).astype(np.uint16)
 
 
 def _plain(value):
