@@ -4,6 +4,12 @@ Usage::
 
     python evaluate.py --weights W [--phi P] [--input-size S] [--output FILE.json] [--plot FILE.png]
         linemod PATH --object-id N | occlusion PATH | bop PATH
+    python evaluate.py --score-bop-results CSV bop PATH [--test-split test] [--targets FILE]
+        [--output scores.json]
+
+``--score-bop-results`` scores any method's BOP19 results file (no model, no ``--weights``) with
+the BOP19 average recalls AR_VSD (when the split has ``depth/``), AR_MSSD, AR_MSPD and AR; see
+eval/bop_results.py.
 
 ``--phi``, ``--input-size`` and ``--score-threshold`` default to the ``training_info.json`` that
 train.py writes beside its checkpoints, when there is one, and otherwise to φ=0 at its table size.
@@ -37,8 +43,13 @@ def build_parser():
     import generators
 
     parser = argparse.ArgumentParser(description="Evaluate an EfficientPose model and print the metrics table.")
-    parser.add_argument("--weights", required=True,
-                        help="weights written by train.py (.weights.h5) or a saved model (.keras)")
+    parser.add_argument("--weights", default=None,
+                        help="weights written by train.py (.weights.h5) or a saved model (.keras); "
+                             "required unless --score-bop-results is given")
+    parser.add_argument("--score-bop-results", metavar="CSV", default=None,
+                        help="score this BOP19 results file (scene_id,im_id,obj_id,score,R,t,time) against the "
+                             "bop dataset's --test-split instead of evaluating a model; --output writes the JSON "
+                             "(keys AR_MSSD, AR_MSPD, AR_VSD (null without depth/), AR, per_object)")
     parser.add_argument("--phi", type=int, default=None, choices=range(8),
                         help="scaling coefficient φ (default: from training_info.json, else 0)")
     parser.add_argument("--input-size", type=int, default=None,
@@ -51,8 +62,21 @@ def build_parser():
     parser.add_argument("--validation-image-save-path", default=None,
                         help="save every image with ground-truth and predicted cuboids here")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    generators.add_dataset_subparsers(parser)
+    subparsers = generators.add_dataset_subparsers(parser)
+    _add_bop_scoring_options(subparsers)
     return parser
+
+
+def _add_bop_scoring_options(subparsers):
+    """``--targets`` for bop, and ``--output`` accepted after the dataset as well (BOP's usage)."""
+    subparsers.choices["bop"].add_argument(
+        "--targets", default=None,
+        help="BOP19 targets file for --score-bop-results (default: test_targets_bop19.json in PATH when present, "
+             "else every ground-truth instance with visib_fract > 0)",
+    )  # fmt: skip
+    for subparser in subparsers.choices.values():
+        # SUPPRESS: given here it sets args.output, absent it leaves the top-level value alone.
+        subparser.add_argument("--output", default=argparse.SUPPRESS, help="same as --output before the dataset")
 
 
 def _training_info(weights):
@@ -209,6 +233,33 @@ def save_plot(results, objects, path, thresholds=PLOT_THRESHOLDS):
     plt.close(figure)
 
 
+# --------------------------------------------------------------------------- BOP19
+
+
+def score_bop_results(args):
+    """``--score-bop-results``: prints the BOP19 table; writes ``--output`` JSON; returns the scores."""
+    from eval import bop_results
+
+    if args.dataset_type != "bop":
+        raise SystemExit(f"--score-bop-results needs the bop dataset subcommand, got {args.dataset_type}")
+    try:
+        split = bop_results.BopSplit(args.bop_path, args.test_split)
+        targets = split.targets(args.targets)
+        estimates = bop_results.read_results(args.score_bop_results, split)
+        scores = bop_results.score_results(split, estimates, targets)
+    except bop_results.BopResultsError as error:
+        raise SystemExit(str(error)) from error
+    vsd_note = "" if scores["AR_VSD"] is not None else " (no depth/: no VSD)"
+    print(f"\nBOP19 scores of {args.score_bop_results} on {split.split_dir}: {scores['num_estimates']} estimates, "
+          f"{scores['num_targets']} targets{vsd_note}\n")
+    print(bop_results.format_scores(scores))
+    if args.output:
+        with open(args.output, "w", encoding="utf-8") as file:
+            json.dump(scores, file, indent=2)
+        print(f"\nscores written to {args.output}")
+    return scores
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -220,7 +271,12 @@ def main(argv=None):
     """
     import generators
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.score_bop_results:
+        return score_bop_results(args)
+    if args.weights is None:
+        parser.error("--weights is required (unless --score-bop-results is given)")
     phi, input_size, score_threshold = resolve_settings(args)
     reader = generators.create_generator(
         args, train=args.split == "train", phi=phi, input_size=input_size,
