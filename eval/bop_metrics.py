@@ -78,12 +78,14 @@ def symmetry_transformations(model_info, max_step=MAX_SYMMETRY_DISCRETISATION_ST
     return rotations, translations
 
 
-def _symmetric_ground_truths(rotations_gt, translations_gt, symmetries):
-    """(G, S, 3, 3) and (G, S, 3): every ground-truth pose composed with every symmetry."""
+def _symmetric_ground_truth_points(points, rotations_gt, translations_gt, symmetries):
+    """(G, S, N, 3) camera-frame vertices of every ground-truth pose composed with every symmetry."""
     symmetry_rotations, symmetry_translations = symmetries
-    rotations = np.einsum("gij,sjk->gsik", rotations_gt, symmetry_rotations)
-    translations = np.einsum("gij,sj->gsi", rotations_gt, symmetry_translations) + translations_gt[:, None]
-    return rotations, translations
+    # Model frame first (S, N, 3), then one (S·N, 3) x (3, 3) product per ground truth.
+    model_points = np.matmul(points, np.swapaxes(symmetry_rotations, 1, 2)) + symmetry_translations[:, None]
+    flat = model_points.reshape(-1, 3)
+    return np.stack([(flat @ rotation.T + translation).reshape(model_points.shape)
+                     for rotation, translation in zip(rotations_gt, translations_gt)])  # fmt: skip
 
 
 def mssd(rotations_est, translations_est, rotations_gt, translations_gt, points, symmetries):
@@ -103,8 +105,7 @@ def mssd(rotations_est, translations_est, rotations_gt, translations_gt, points,
         np.ndarray: (E, G) errors in the unit of ``points``.
     """
     estimated = _transform(points, rotations_est, translations_est)  # (E, N, 3)
-    rotations, translations = _symmetric_ground_truths(rotations_gt, translations_gt, symmetries)
-    ground_truth = _transform(points, rotations, translations)  # (G, S, N, 3)
+    ground_truth = _symmetric_ground_truth_points(points, rotations_gt, translations_gt, symmetries)
     return _min_max_distance(estimated, ground_truth)
 
 
@@ -127,13 +128,13 @@ def mspd(rotations_est, translations_est, rotations_gt, translations_gt, camera_
         np.ndarray: (E, G) errors in pixels.
     """
     estimated = _project(_transform(points, rotations_est, translations_est), camera_matrix)
-    rotations, translations = _symmetric_ground_truths(rotations_gt, translations_gt, symmetries)
-    ground_truth = _project(_transform(points, rotations, translations), camera_matrix)
+    ground_truth = _project(_symmetric_ground_truth_points(points, rotations_gt, translations_gt, symmetries),
+                            camera_matrix)  # fmt: skip
     return _min_max_distance(estimated, ground_truth)
 
 
 def _transform(points, rotations, translations):
-    return np.einsum("...ij,nj->...ni", rotations, points) + translations[..., None, :]
+    return np.matmul(points, np.swapaxes(rotations, -1, -2)) + translations[..., None, :]
 
 
 def _project(camera_points, camera_matrix):
@@ -145,9 +146,10 @@ def _min_max_distance(estimated, ground_truth):
     """min over symmetries of max over points of the distance: (E, N, D), (G, S, N, D) -> (E, G)."""
     errors = np.empty((len(estimated), len(ground_truth)))
     for index, points in enumerate(estimated):  # one estimate at a time bounds the memory
-        distances = np.linalg.norm(ground_truth - points, axis=-1)  # (G, S, N)
-        errors[index] = distances.max(axis=-1).min(axis=-1)
-    return errors
+        difference = ground_truth - points
+        squared = np.einsum("gsnk,gsnk->gsn", difference, difference)  # (G, S, N)
+        errors[index] = squared.max(axis=-1).min(axis=-1)
+    return np.sqrt(errors)  # the square root is monotonic: taken once, after the max and min
 
 
 def distance_image(depth, camera_matrix, offset=(0, 0)):
