@@ -7,6 +7,9 @@ Usage::
     python evaluate.py --score-bop-results CSV bop PATH [--test-split test] [--targets FILE]
         [--output scores.json]
 
+For the ``bop`` dataset the BOP19 average recalls are printed beside ADD(-S), and
+``--bop-results OUT.csv`` (or a folder, for BOP's ``efficientpose_DATASET-SPLIT.csv``) writes the
+model's BOP19 results file; with a targets file only the target images are predicted.
 ``--score-bop-results`` scores any method's BOP19 results file (no model, no ``--weights``) with
 the BOP19 average recalls AR_VSD (when the split has ``depth/``), AR_MSSD, AR_MSPD and AR; see
 eval/bop_results.py.
@@ -26,10 +29,12 @@ import json
 import math
 import os
 import sys
+import time
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 import numpy as np
+from tqdm import tqdm
 
 from eval import evaluator
 
@@ -46,6 +51,11 @@ def build_parser():
     parser.add_argument("--weights", default=None,
                         help="weights written by train.py (.weights.h5) or a saved model (.keras); "
                              "required unless --score-bop-results is given")
+    parser.add_argument("--bop-results", metavar="OUT", default=None,
+                        help="bop dataset: write the BOP19 results CSV here (a folder gets "
+                             "efficientpose_DATASET-SPLIT.csv); only target images are predicted when "
+                             "test_targets_bop19.json or --targets is there, time is per image from the loaded "
+                             "image to the final poses")
     parser.add_argument("--score-bop-results", metavar="CSV", default=None,
                         help="score this BOP19 results file (scene_id,im_id,obj_id,score,R,t,time) against the "
                              "bop dataset's --test-split instead of evaluating a model; --output writes the JSON "
@@ -260,6 +270,85 @@ def score_bop_results(args):
     return scores
 
 
+def predict_timed(prediction_model, reader, input_size, indices, progress=True, on_image=None):
+    """:func:`eval.evaluator.predict_reader` over ``indices``, timing each image for BOP19.
+
+    The time runs from the loaded image to the final poses (preprocessing, network, rotation
+    matrices); one untimed call first keeps the graph tracing out of the first image's time.
+
+    Returns:
+        tuple: predictions (with ``rotation_matrices``), ground truths, seconds per image.
+    """
+    from geometry import axis_angle_to_matrix
+
+    predictions, ground_truths, times = [], [], []
+    for count, index in enumerate(tqdm(indices, desc="Evaluating", disable=not progress, leave=False)):
+        image = reader.load_image(index)
+        truth = evaluator.ground_truth_record(reader, index)
+        if count == 0:
+            evaluator.predict_image(prediction_model, image, truth["camera_matrix"], input_size, reader.translation_scale)
+        start = time.perf_counter()
+        prediction = evaluator.predict_image(
+            prediction_model, image, truth["camera_matrix"], input_size, reader.translation_scale
+        )
+        prediction["rotation_matrices"] = axis_angle_to_matrix(np.asarray(prediction["rotations"]).reshape(-1, 3))
+        times.append(time.perf_counter() - start)
+        predictions.append(prediction)
+        ground_truths.append(truth)
+        if on_image is not None:
+            on_image(index, image, prediction, truth)
+    return predictions, ground_truths, times
+
+
+def _bop_results_path(out, reader):
+    from eval import bop_results
+
+    if os.path.isdir(out) or out.endswith(os.sep):
+        os.makedirs(out, exist_ok=True)
+        dataset = os.path.basename(os.path.normpath(reader.root))
+        return os.path.join(out, bop_results.results_filename("efficientpose", dataset, reader.split))
+    return out
+
+
+def evaluate_bop(args, prediction_model, reader, input_size, objects):
+    """ADD(-S) and the BOP19 average recalls of a model on a BOP split; writes ``--bop-results``.
+
+    Returns:
+        tuple: (results of :func:`eval.evaluator.evaluate_predictions`, BOP19 scores, images predicted).
+    """
+    from eval import bop_results
+
+    try:
+        split = bop_results.BopSplit(reader.root, reader.split)
+        known = set(int(i) for i in reader.object_ids)
+        targets = {key: {obj: n for obj, n in wanted.items() if obj in known}
+                   for key, wanted in split.targets(getattr(args, "targets", None)).items()}  # fmt: skip
+        keys = [bop_results.image_key(reader.image_path(index)) for index in range(reader.size())]
+    except bop_results.BopResultsError as error:
+        raise SystemExit(str(error)) from error
+    indices = list(range(reader.size()))
+    if args.bop_results:  # BOP19: only the target images are predicted
+        indices = [index for index in indices if targets.get(keys[index])]
+    # The evaluator's own image saver (cuboids of ground truth and prediction), when asked for.
+    on_image = evaluator._image_saver(reader, args.validation_image_save_path) if args.validation_image_save_path else None
+    if on_image is not None:
+        os.makedirs(args.validation_image_save_path, exist_ok=True)
+    predictions, ground_truths, times = predict_timed(
+        prediction_model, reader, input_size, indices, progress=not args.no_progress, on_image=on_image
+    )
+    results = evaluator.evaluate_predictions(predictions, ground_truths, objects)
+    estimates = bop_results.estimates_from_predictions(
+        [keys[index] for index in indices], [dict(p, rotations=p["rotation_matrices"]) for p in predictions],
+        times, reader.label_to_object_id, targets,
+    )  # fmt: skip
+    if args.bop_results:
+        path = _bop_results_path(args.bop_results, reader)
+        bop_results.write_results(path, estimates)
+        print(f"BOP19 results of {len(indices)} images written to {path}")
+    scores = bop_results.score_results(split, estimates, {key: targets[key] for key in targets if targets[key]})
+    return results, scores, len(indices)
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -277,6 +366,8 @@ def main(argv=None):
         return score_bop_results(args)
     if args.weights is None:
         parser.error("--weights is required (unless --score-bop-results is given)")
+    if args.bop_results and args.dataset_type != "bop":
+        parser.error(f"--bop-results needs the bop dataset subcommand, got {args.dataset_type}")
     phi, input_size, score_threshold = resolve_settings(args)
     reader = generators.create_generator(
         args, train=args.split == "train", phi=phi, input_size=input_size,
@@ -284,23 +375,36 @@ def main(argv=None):
     )  # fmt: skip
     prediction_model = load_prediction_model(args.weights, phi, reader.num_classes(), input_size, score_threshold)
     objects = evaluator.object_infos_from_reader(reader)
-    results = evaluator.evaluate(
-        prediction_model, reader, input_size, objects=objects, translation_scale=reader.translation_scale,
-        progress=not args.no_progress, save_path=args.validation_image_save_path,
-    )  # fmt: skip
-    print(f"\n{args.dataset_type} {args.split} split, {reader.size()} images, φ={phi}, input {input_size}, "
+    bop_scores = None
+    if args.dataset_type == "bop":
+        results, bop_scores, num_images = evaluate_bop(args, prediction_model, reader, input_size, objects)
+    else:
+        results = evaluator.evaluate(
+            prediction_model, reader, input_size, objects=objects, translation_scale=reader.translation_scale,
+            progress=not args.no_progress, save_path=args.validation_image_save_path,
+        )  # fmt: skip
+        num_images = reader.size()
+    print(f"\n{args.dataset_type} {args.split} split, {num_images} images, φ={phi}, input {input_size}, "
           f"weights {args.weights}\n")
     print(paper_table(results, objects))
     print()
     print(metrics_table(results, objects))
+    if bop_scores is not None:
+        from eval import bop_results
+
+        print("\nBOP19 average recalls (pooled over all targets)\n")
+        print(bop_results.format_scores(bop_scores))
     settings = {
         "weights": os.path.abspath(args.weights), "phi": phi, "input_size": input_size,
         "score_threshold": score_threshold, "dataset_type": args.dataset_type, "split": args.split,
-        "num_images": reader.size(),
+        "num_images": num_images,
     }  # fmt: skip
     if args.output:
+        payload = results_to_json(results, objects, settings)
+        if bop_scores is not None:
+            payload["bop19"] = bop_scores
         with open(args.output, "w", encoding="utf-8") as file:
-            json.dump(results_to_json(results, objects, settings), file, indent=2)
+            json.dump(payload, file, indent=2)
         print(f"\nmetrics written to {args.output}")
     if args.plot:
         save_plot(results, objects, args.plot)

@@ -439,6 +439,49 @@ def ground_truth_estimates(split, targets=None, time=-1.0):
     return estimates
 
 
+def image_key(image_path):
+    """(scene_id, im_id) of ``<split>/<scene>/rgb/IIIIII.png``, the BOP layout."""
+    path = os.path.normpath(os.fspath(image_path))
+    try:
+        return int(os.path.basename(os.path.dirname(os.path.dirname(path)))), int(os.path.splitext(os.path.basename(path))[0])
+    except ValueError:
+        raise BopResultsError(f"{image_path}: not a BOP image path <split>/<scene>/rgb/<im_id>.png") from None
+
+
+def estimates_from_predictions(keys, predictions, times, label_to_object_id, targets=None):
+    """A model's detections as BOP19 estimates.
+
+    Args:
+        keys (list[tuple[int, int]]): (scene_id, im_id) per image.
+        predictions (list[dict]): per image ``scores`` (D,), ``labels`` (D,; -1 is padding),
+            ``rotations`` (D, 3, 3) matrices and ``translations`` (D, 3) in mm.
+        times (list[float]): seconds per image, from the loaded image to the final poses.
+        label_to_object_id (callable): class index -> BOP object id.
+        targets (dict | None): from :meth:`BopSplit.targets`; when given, only target objects are
+            kept, at most ``inst_count`` per object (the best-scored; the others would not count).
+
+    Returns:
+        list[Estimate]
+    """
+    estimates = []
+    for key, prediction, seconds in zip(keys, predictions, times):
+        kept = collections.Counter()
+        wanted = None if targets is None else targets.get(key, {})
+        for index in np.argsort(-np.asarray(prediction["scores"], dtype=np.float64), kind="stable"):
+            label = int(prediction["labels"][index])
+            if label < 0:
+                continue
+            obj_id = int(label_to_object_id(label))
+            if wanted is not None and kept[obj_id] >= wanted.get(obj_id, 0):
+                continue
+            kept[obj_id] += 1
+            estimates.append(Estimate(key[0], key[1], obj_id, float(prediction["scores"][index]),
+                                      np.asarray(prediction["rotations"][index], dtype=np.float64).reshape(3, 3),
+                                      np.asarray(prediction["translations"][index], dtype=np.float64).reshape(3),
+                                      float(seconds)))  # fmt: skip
+    return estimates
+
+
 # --------------------------------------------------------------------------------------------
 # Scoring
 # --------------------------------------------------------------------------------------------

@@ -351,3 +351,68 @@ def test_command_line_errors_are_one_line_exits(tmp_path, box_split):
         evaluate.main(["--score-bop-results", str(path), "bop", box_split.root])
     with pytest.raises(SystemExit):  # argparse: --weights is required without --score-bop-results
         evaluate.main(["bop", box_split.root])
+
+
+# --- a model's results file (evaluate.py --weights ... --bop-results) -------------------------
+
+
+class _GroundTruthModel:
+    """Stands in for the prediction model: returns each image's ground truth as its detections."""
+
+    def __init__(self, reader, input_size, padding=3):
+        from generators.common import preprocess_image
+
+        self.answers = {}
+        for index in range(reader.size()):
+            network_image, _ = preprocess_image(reader.load_image(index), input_size)
+            truth = reader.load_annotations(index)
+            count = len(truth["labels"])
+            rotations = np.asarray(truth["rotations"], dtype=np.float64).reshape(-1, 3)  # axis-angle
+            pad = lambda array, value: np.concatenate([array, np.full((padding,) + array.shape[1:], value)])[None]
+            self.answers[network_image.tobytes()] = [
+                pad(np.asarray(truth["bboxes"], np.float32), 0.0), pad(np.linspace(0.9, 0.8, count), 0.0),
+                pad(np.asarray(truth["labels"]), -1), pad(rotations, 0.0), pad(np.asarray(truth["translations"]), 0.0),
+            ]  # fmt: skip
+
+    def predict_on_batch(self, inputs):
+        return self.answers[np.asarray(inputs[0][0]).tobytes()]
+
+
+def test_bop_results_of_a_perfect_model_round_trip_to_ar_one(synthetic, tmp_path, monkeypatch):
+    from generators.bop import BOPGenerator
+
+    root, _ = synthetic
+    reader = BOPGenerator(str(root), train=False, split="test", input_size=128, six_dof_augmentation=False,
+                          color_augmentation=False, shuffle=False)  # fmt: skip
+    model = _GroundTruthModel(reader, 128)
+    monkeypatch.setattr(evaluate, "load_prediction_model", lambda *args, **kwargs: model)
+    weights = tmp_path / "fake.weights.h5"
+    weights.write_bytes(b"")
+    out_dir = tmp_path / "results"
+    out_dir.mkdir()
+    output = tmp_path / "metrics.json"
+    evaluate.main(["--weights", str(weights), "--input-size", "128", "--bop-results", str(out_dir), "--no-progress",
+                   "--output", str(output), "bop", str(root), "--test-split", "test"])  # fmt: skip
+    csv = out_dir / "efficientpose_data-test.csv"
+    assert csv.is_file()
+    written = json.loads(output.read_text())["bop19"]
+    assert (written["AR_VSD"], written["AR_MSSD"], written["AR_MSPD"]) == (1.0, 1.0, 1.0)
+    split = bop_results.BopSplit(root, "test")
+    estimates = bop_results.read_results(csv, split)
+    # One time per image, identical on its rows (read_results checks), and positive.
+    assert len(estimates) == written["num_targets"] and all(estimate.time > 0 for estimate in estimates)
+    rescored = [evaluate.main(["--score-bop-results", str(csv), "bop", str(root)]) for _ in range(2)]
+    assert rescored[0]["AR"] == rescored[1]["AR"] == 1.0
+
+
+def test_estimates_from_predictions_keep_inst_count_best_target_detections():
+    rotations = np.tile(np.eye(3), (4, 1, 1))
+    prediction = {"scores": np.array([0.2, 0.9, 0.5, 0.0]), "labels": np.array([0, 0, 1, -1]),
+                  "rotations": rotations, "translations": np.zeros((4, 3))}  # fmt: skip
+    targets = {(2, 7): {10: 1}}  # one instance of object 10 (label 0); object 20 is no target
+    estimates = bop_results.estimates_from_predictions([(2, 7)], [prediction], [0.04], lambda label: (10, 20)[label],
+                                                       targets)  # fmt: skip
+    assert [(e.obj_id, e.score, e.time) for e in estimates] == [(10, 0.9, 0.04)]
+    everything = bop_results.estimates_from_predictions([(2, 7)], [prediction], [0.04], lambda label: (10, 20)[label])
+    assert [(e.obj_id, e.score) for e in everything] == [(10, 0.9), (20, 0.5), (10, 0.2)]
+    assert bop_results.image_key("/data/lmo/test/000002/rgb/000061.png") == (2, 61)
