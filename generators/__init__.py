@@ -43,6 +43,10 @@ def add_dataset_subparsers(parser):
     bop.add_argument("--train-split", default=None,
                      help="training split folder (default: the first of train, train_pbr, train_real, train_synt)")
     bop.add_argument("--test-split", default="test", help="test split folder (default: test)")
+    bop.add_argument("--min-visible-fraction", type=float, default=None,
+                     help="training split: skip instances with visib_fract (scene_gt_info.json) below this "
+                          "(default: 0.1, BOP's 10%% visibility rule that PBR training follows; the test split "
+                          "keeps all, its BOP19 targets decide what counts)")
     return subparsers
 
 
@@ -76,5 +80,7 @@ def create_generator(args, train=True, **kwargs):
         from generators.bop import BOPGenerator
 
         split = getattr(args, "train_split", None) if train else getattr(args, "test_split", "test")
+        if train:  # the test split keeps every instance: its BOP19 targets decide what counts
+            kwargs.setdefault("min_visible_fraction", getattr(args, "min_visible_fraction", None))
         return BOPGenerator(args.bop_path, train=train, split=split, **kwargs)
     raise ValueError(f"unknown dataset type {args.dataset_type!r}; expected one of {DATASET_TYPES}")

@@ -43,6 +43,11 @@ TRAIN_SPLITS = ("train", "train_pbr", "train_real", "train_synt")
 TEST_SPLITS = ("test",)
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif")
 SYMMETRY_FIELDS = ("symmetries_discrete", "symmetries_continuous")
+# Training instances need at least this visible share of their silhouette (``visib_fract`` of
+# scene_gt_info.json): BOP counts an instance as a target only when at least 10% of it is visible
+# (Hodaň et al., ECCV 2018, Sec. 2.3 and bop_toolkit's visib_gt_min = 0.1), and PBR training
+# pipelines filter their renders the same way. The test split keeps every instance by default.
+DEFAULT_MIN_VISIBLE_FRACTION = 0.1
 
 
 class BOPGenerator(Generator):
@@ -55,11 +60,20 @@ class BOPGenerator(Generator):
             choice of folder; ``train`` still decides augmentation defaults and empty-mask checks.
         object_ids (Iterable[int] | None): restrict the classes (default: every model in
             ``models_info.json``); instances of other objects are not read.
+        min_visible_fraction (float | None): skip instances whose ``visib_fract`` in
+            ``scene_gt_info.json`` is below this (they stay in the image, unannotated); None gives
+            ``DEFAULT_MIN_VISIBLE_FRACTION`` for training and 0 (keep all) otherwise. Without
+            ``scene_gt_info.json`` every instance is kept.
         **kwargs: see :class:`generators.common.Generator`.
     """
 
-    def __init__(self, root, train=True, split=None, object_ids=None, **kwargs):
+    def __init__(self, root, train=True, split=None, object_ids=None, min_visible_fraction=None, **kwargs):
         super().__init__(train=train, **kwargs)
+        if min_visible_fraction is None:
+            min_visible_fraction = DEFAULT_MIN_VISIBLE_FRACTION if train else 0.0
+        if not 0.0 <= float(min_visible_fraction) <= 1.0:
+            raise ValueError(f"min_visible_fraction must be in [0, 1], got {min_visible_fraction}")
+        self.min_visible_fraction = float(min_visible_fraction)
         self.root = os.fspath(root)
         self.split = self._choose_split(split)
         models_dir = os.path.join(self.root, "models")
@@ -106,15 +120,30 @@ class BOPGenerator(Generator):
         scene_gt, scene_camera = read_json(gt_path), read_json(camera_path)
         if not isinstance(scene_gt, dict) or not isinstance(scene_camera, dict):
             raise DatasetError(f"{scene_dir}: scene_gt.json and scene_camera.json must map image ids to entries")
+        visible = self._visible_fractions(scene_dir)
         images = []
         for key in sorted(scene_gt, key=_image_id(gt_path)):
             image_id = _image_id(gt_path)(key)
-            record = self._read_image(scene_dir, gt_path, camera_path, scene_gt[key], scene_camera, key, image_id)
+            record = self._read_image(scene_dir, gt_path, camera_path, scene_gt[key], scene_camera, key, image_id,
+                                      visible.get(key))  # fmt: skip
             if record is not None:
                 images.append(record)
         return images
 
-    def _read_image(self, scene_dir, gt_path, camera_path, entries, scene_camera, key, image_id):
+    def _visible_fractions(self, scene_dir):
+        """image key -> list of ``visib_fract`` per instance; empty when not needed or not there."""
+        info_path = os.path.join(scene_dir, "scene_gt_info.json")
+        if self.min_visible_fraction <= 0.0 or not os.path.isfile(info_path):
+            return {}
+        fractions = {}
+        for key, entries in read_json(info_path).items():
+            try:
+                fractions[key] = [float(entry["visib_fract"]) for entry in entries]
+            except (KeyError, TypeError, ValueError):
+                raise DatasetError(f"{info_path}: image {key}: every instance needs a numeric 'visib_fract'") from None
+        return fractions
+
+    def _read_image(self, scene_dir, gt_path, camera_path, entries, scene_camera, key, image_id, visible=None):
         if key not in scene_camera or not isinstance(scene_camera[key], dict) or "cam_K" not in scene_camera[key]:
             raise DatasetError(f"{camera_path}: image {image_id}: missing field 'cam_K'")
         camera_matrix = parse_camera_matrix(scene_camera[key]["cam_K"], camera_path, f"image {image_id}")
@@ -126,6 +155,8 @@ class BOPGenerator(Generator):
                 raise DatasetError(f"{gt_path}: image {image_id}, instance {instance}: missing field 'obj_id'")
             object_id = int(entry["obj_id"])
             if object_id not in self._object_id_to_label:
+                continue
+            if visible is not None and instance < len(visible) and visible[instance] < self.min_visible_fraction:
                 continue
             rotation, translation = parse_pose(entry, gt_path, f"image {image_id}, instance {instance}")
             mask_path = os.path.join(scene_dir, "mask", f"{image_id:06d}_{instance:06d}.png")

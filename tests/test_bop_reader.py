@@ -1,0 +1,53 @@
+"""generators/bop.py: ``min_visible_fraction`` drops barely visible training instances (visib_fract)."""
+import json
+
+import pytest
+
+import generators
+import synthesize
+from generators.bop import DEFAULT_MIN_VISIBLE_FRACTION, BOPGenerator
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A tiny BOP dataset whose first training image has one instance marked 5% visible."""
+    root = tmp_path_factory.mktemp("bop_reader") / "data"
+    synthesize.synthesize(root, layout="bop", num_objects=2, num_images=3, seed=2, width=128, height=96,
+                          train_fraction=0.67, min_depth=400.0, max_depth=600.0)  # fmt: skip
+    info_path = root / "train" / "000000" / "scene_gt_info.json"
+    info = json.loads(info_path.read_text())
+    first = sorted(info, key=int)[0]
+    info[first][0]["visib_fract"] = 0.05
+    info_path.write_text(json.dumps(info))
+    return root, int(first)
+
+
+def _instances(reader):
+    return [len(reader.load_annotations(index)["labels"]) for index in range(reader.size())]
+
+
+def test_default_drops_instances_below_ten_percent_in_training_only(dataset):
+    root, _ = dataset
+    assert DEFAULT_MIN_VISIBLE_FRACTION == 0.1
+    training = BOPGenerator(str(root), train=True, split="train", input_size=64)
+    assert _instances(training) == [1, 2]  # image 0 lost its 5% visible instance
+    kept = BOPGenerator(str(root), train=True, split="train", input_size=64, min_visible_fraction=0.0)
+    assert _instances(kept) == [2, 2]
+    # train=False (the evaluation reader) keeps every instance by default.
+    assert _instances(BOPGenerator(str(root), train=False, split="train", input_size=64)) == [2, 2]
+
+
+def test_command_line_option_reaches_the_training_reader_only(dataset):
+    import argparse
+
+    root, _ = dataset
+    parser = argparse.ArgumentParser()
+    generators.add_dataset_subparsers(parser)
+    args = parser.parse_args(["bop", str(root), "--train-split", "train", "--test-split", "train",
+                              "--min-visible-fraction", "0.01"])  # fmt: skip
+    assert _instances(generators.create_generator(args, train=True, input_size=64)) == [2, 2]
+    args.min_visible_fraction = 0.06
+    assert _instances(generators.create_generator(args, train=True, input_size=64)) == [1, 2]
+    assert _instances(generators.create_generator(args, train=False, input_size=64)) == [2, 2]
+    with pytest.raises(ValueError, match="min_visible_fraction"):
+        BOPGenerator(str(root), train=True, split="train", input_size=64, min_visible_fraction=1.5)
