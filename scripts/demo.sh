@@ -2,6 +2,9 @@
 # `make demo`: the main job on the embedded default data, from a fresh clone, on the CPU.
 # Synthesise an easy Occlusion-layout dataset, train φ=0 with the `cpu-demo` recipe inside a fixed
 # time budget (with evaluation), evaluate, run inference on the test images and export a SavedModel.
+# The evaluation also writes the BOP19 results file of the same test images: the dataset is
+# synthesised a second time in the BOP layout with the same seed, which gives identical images,
+# objects and poses (plus depth, for VSD), and scored with the BOP19 average recall.
 set -euo pipefail
 PY="$1"; OUT="$2"
 DATA="$OUT/dataset"; SNAP="$OUT/snapshots"
@@ -15,6 +18,12 @@ rm -rf "$DATA"
 "$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 300 --seed 0 \
     --train-fraction 0.9 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
     --max-rotation-deg 20
+# The same dataset in the BOP layout (same seed and options: the same images, objects and poses).
+BOP_DATA="$OUT/dataset_bop"
+rm -rf "$BOP_DATA"
+"$PY" synthesize.py --out "$BOP_DATA" --layout bop --num-objects 3 --num-images 300 --seed 0 \
+    --train-fraction 0.9 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
+    --max-rotation-deg 20 --quiet
 
 echo "== 2/5 train φ=0 (recipe cpu-demo: at most 11 minutes of training)"
 "$PY" train.py --recipe cpu-demo --seed 0 --verbose 2 --snapshot-path "$SNAP" \
@@ -25,6 +34,12 @@ WEIGHTS=$(ls "$SNAP"/phi_0_occlusion_best_*.weights.h5 | head -n 1)
 echo "== 3/5 evaluate"
 "$PY" evaluate.py --weights "$WEIGHTS" --no-progress --output "$OUT/evaluation.json" \
     --plot "$OUT/add_curve.png" occlusion "$DATA"
+# BOP19: the model's results file for the test split (ADD(-S) and AR are printed), then the file
+# scored on its own, as any method's would be.
+"$PY" evaluate.py --weights "$WEIGHTS" --no-progress --bop-results "$OUT/bop/" \
+    --output "$OUT/evaluation_bop.json" bop "$BOP_DATA" --test-split test
+"$PY" evaluate.py --score-bop-results "$OUT/bop/efficientpose_datasetbop-test.csv" \
+    bop "$BOP_DATA" --test-split test --output "$OUT/bop/scores.json"
 
 echo "== 4/5 inference on the test images"
 TEST_IMAGES="$OUT/test_images"
@@ -46,6 +61,7 @@ make demo finished in $((end - start)) s. Outputs:
   TensorBoard        $OUT/tensorboard
   validation images  $OUT/validation_images
   evaluation         $OUT/evaluation.json, ADD(-S) curve $OUT/add_curve.png
+  BOP19              $OUT/bop/efficientpose_datasetbop-test.csv (results), $OUT/bop/scores.json (AR)
   annotated images   $OUT/inference (annotated/, detections.jsonl) of $TEST_IMAGES
   SavedModel         $OUT/saved_model
 SUMMARY
