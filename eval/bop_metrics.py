@@ -78,20 +78,21 @@ def symmetry_transformations(model_info, max_step=MAX_SYMMETRY_DISCRETISATION_ST
     return rotations, translations
 
 
-def _symmetric_ground_truth_points(points, rotations_gt, translations_gt, symmetries):
-    """(G, S, N, 3) camera-frame vertices of every ground-truth pose composed with every symmetry."""
+def symmetric_model_points(points, symmetries):
+    """(S, N, 3) the model's vertices moved by every symmetry, in the model frame.
+
+    Computed once per object, they serve every MSSD and MSPD of that object (pass them as
+    ``symmetric_points``): with a continuous symmetry S is in the hundreds.
+    """
     symmetry_rotations, symmetry_translations = symmetries
-    # Model frame first (S, N, 3), then one (S·N, 3) x (3, 3) product per ground truth.
-    model_points = np.matmul(points, np.swapaxes(symmetry_rotations, 1, 2)) + symmetry_translations[:, None]
-    flat = model_points.reshape(-1, 3)
-    return np.stack([(flat @ rotation.T + translation).reshape(model_points.shape)
-                     for rotation, translation in zip(rotations_gt, translations_gt)])  # fmt: skip
+    return np.matmul(points, np.swapaxes(symmetry_rotations, 1, 2)) + symmetry_translations[:, None]
 
 
-def mssd(rotations_est, translations_est, rotations_gt, translations_gt, points, symmetries):
+def mssd(rotations_est, translations_est, rotations_gt, translations_gt, points, symmetries, symmetric_points=None):
     """Maximum Symmetry-Aware Surface Distance (BOP19), for every estimate and ground truth.
 
-    ``e = min over symmetries S of max over vertices x of || P_est x - P_gt S x ||``.
+    ``e = min over symmetries S of max over vertices x of || P_est x - P_gt S x ||``, computed in
+    the ground truth's model frame (a rotation keeps distances) so that ``S x`` is reused.
 
     Args:
         rotations_est (np.ndarray): (E, 3, 3) estimated model-to-camera rotations.
@@ -100,20 +101,27 @@ def mssd(rotations_est, translations_est, rotations_gt, translations_gt, points,
         translations_gt (np.ndarray): (G, 3).
         points (np.ndarray): (N, 3) model vertices.
         symmetries (tuple): from :func:`symmetry_transformations`.
+        symmetric_points (np.ndarray | None): :func:`symmetric_model_points`, when precomputed.
 
     Returns:
         np.ndarray: (E, G) errors in the unit of ``points``.
     """
+    if symmetric_points is None:
+        symmetric_points = symmetric_model_points(points, symmetries)
     estimated = _transform(points, rotations_est, translations_est)  # (E, N, 3)
-    ground_truth = _symmetric_ground_truth_points(points, rotations_gt, translations_gt, symmetries)
-    return _min_max_distance(estimated, ground_truth)
+    errors = np.empty((len(estimated), len(rotations_gt)))
+    for column, (rotation, translation) in enumerate(zip(rotations_gt, translations_gt)):
+        # R_gtᵀ (x - t_gt) for row vectors x: the estimate in this ground truth's model frame.
+        errors[:, column] = _min_max_distance((estimated - translation) @ rotation, symmetric_points)
+    return errors
 
 
-def mspd(rotations_est, translations_est, rotations_gt, translations_gt, camera_matrix, points, symmetries):
+def mspd(rotations_est, translations_est, rotations_gt, translations_gt, camera_matrix, points, symmetries,
+         symmetric_points=None):  # fmt: skip
     """Maximum Symmetry-Aware Projection Distance (BOP19) in pixels, unscaled.
 
     ``e = min over symmetries S of max over vertices x of || proj(P_est x) - proj(P_gt S x) ||``;
-    :func:`score` multiplies it by 640 / image width before thresholding.
+    ``eval.bop_results.score_results`` multiplies it by 640 / image width before thresholding.
 
     Args:
         rotations_est (np.ndarray): (E, 3, 3).
@@ -123,14 +131,21 @@ def mspd(rotations_est, translations_est, rotations_gt, translations_gt, camera_
         camera_matrix (np.ndarray): (3, 3) intrinsics of the image.
         points (np.ndarray): (N, 3) model vertices.
         symmetries (tuple): from :func:`symmetry_transformations`.
+        symmetric_points (np.ndarray | None): :func:`symmetric_model_points`, when precomputed.
 
     Returns:
         np.ndarray: (E, G) errors in pixels.
     """
-    estimated = _project(_transform(points, rotations_est, translations_est), camera_matrix)
-    ground_truth = _project(_symmetric_ground_truth_points(points, rotations_gt, translations_gt, symmetries),
-                            camera_matrix)  # fmt: skip
-    return _min_max_distance(estimated, ground_truth)
+    if symmetric_points is None:
+        symmetric_points = symmetric_model_points(points, symmetries)
+    estimated = _project(_transform(points, rotations_est, translations_est), camera_matrix)  # (E, N, 2)
+    flat = symmetric_points.reshape(-1, 3)
+    errors = np.empty((len(estimated), len(rotations_gt)))
+    for column, (rotation, translation) in enumerate(zip(rotations_gt, translations_gt)):
+        # One (S·N, 3) x (3, 3) product per ground truth: BLAS, not a batched einsum.
+        projected = _project(flat @ rotation.T + translation, camera_matrix).reshape(symmetric_points.shape[:2] + (2,))
+        errors[:, column] = _min_max_distance(estimated, projected)
+    return errors
 
 
 def _transform(points, rotations, translations):
@@ -142,13 +157,13 @@ def _project(camera_points, camera_matrix):
     return homogeneous[..., :2] / homogeneous[..., 2:3]
 
 
-def _min_max_distance(estimated, ground_truth):
-    """min over symmetries of max over points of the distance: (E, N, D), (G, S, N, D) -> (E, G)."""
-    errors = np.empty((len(estimated), len(ground_truth)))
-    for index, points in enumerate(estimated):  # one estimate at a time bounds the memory
-        difference = ground_truth - points
-        squared = np.einsum("gsnk,gsnk->gsn", difference, difference)  # (G, S, N)
-        errors[index] = squared.max(axis=-1).min(axis=-1)
+def _min_max_distance(estimated, symmetric):
+    """min over symmetries of max over points of the distance: (E, N, D), (S, N, D) -> (E,)."""
+    errors = np.empty(len(estimated))
+    for index, points in enumerate(estimated):  # one estimate at a time bounds the memory to (S, N, D)
+        difference = symmetric - points
+        squared = np.einsum("snk,snk->sn", difference, difference)
+        errors[index] = squared.max(axis=-1).min()
     return np.sqrt(errors)  # the square root is monotonic: taken once, after the max and min
 
 

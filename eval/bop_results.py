@@ -177,6 +177,7 @@ class BopSplit:
             raise BopResultsError(f"{self.split_dir}: no scene folder with scene_gt.json")
         self._models = {}
         self._symmetries = {}
+        self._symmetric_points = {}
 
     def _read_scene(self, scene_dir, scene_id):
         gt_path = os.path.join(scene_dir, "scene_gt.json")
@@ -250,6 +251,14 @@ class BopSplit:
         if obj_id not in self._symmetries:
             self._symmetries[obj_id] = bop_metrics.symmetry_transformations(self.models_info[obj_id])
         return self._symmetries[obj_id]
+
+    def symmetric_points(self, obj_id):
+        """:func:`eval.bop_metrics.symmetric_model_points` of the object, computed once."""
+        if obj_id not in self._symmetric_points:
+            self._symmetric_points[obj_id] = bop_metrics.symmetric_model_points(
+                self.model(obj_id)["points"], self.symmetries(obj_id)
+            )
+        return self._symmetric_points[obj_id]
 
     def targets(self, path=None):
         """The BOP19 targets: ``path``, else the root's ``test_targets_bop19.json``, else all visible.
@@ -551,11 +560,13 @@ def _score_target(split, image, obj_id, inst_count, estimates, depth, cache):
     rotations = np.array([estimate.rotation for estimate in ranked])
     translations = np.array([estimate.translation for estimate in ranked])
     points, symmetries = split.model(obj_id)["points"], split.symmetries(obj_id)
+    shared = {"symmetric_points": split.symmetric_points(obj_id)}
     diameter = split.models_info[obj_id]["diameter"]
     gt_rotations, gt_translations = image.rotations[gt_indices], image.translations[gt_indices]
-    mssd = bop_metrics.mssd(rotations, translations, gt_rotations, gt_translations, points, symmetries) / diameter
+    mssd = bop_metrics.mssd(rotations, translations, gt_rotations, gt_translations, points, symmetries,
+                            **shared) / diameter  # fmt: skip
     mspd = bop_metrics.mspd(rotations, translations, gt_rotations, gt_translations, image.camera_matrix, points,
-                            symmetries) * (bop_metrics.MSPD_REFERENCE_WIDTH_PX / image.width)  # fmt: skip
+                            symmetries, **shared) * (bop_metrics.MSPD_REFERENCE_WIDTH_PX / image.width)  # fmt: skip
     counts["MSSD"] = bop_metrics.match_counts(mssd, bop_metrics.MSSD_THRESHOLDS, valid)
     counts["MSPD"] = bop_metrics.match_counts(mspd, bop_metrics.MSPD_THRESHOLDS_PX, valid)
     if depth is not None:

@@ -17,8 +17,9 @@ import synthesize
 from eval import bop_results
 from generators.object_models import model_diameter, write_ply
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-LMO_BOP = REPO.parent / "shared" / "data" / "lmo_sample" / "bop"
+from tests.conftest import LMO_SAMPLE
+
+LMO_BOP = LMO_SAMPLE / "bop"
 BOX = np.array([[x, y, z] for x in (-30.0, 30.0) for y in (-20.0, 20.0) for z in (-10.0, 10.0)])
 PLANE = np.array([[x, y, 0.0] for x in (-40.0, 40.0) for y in (-40.0, 40.0)])
 CAMERA = (500.0, 500.0, 160.0, 120.0)
