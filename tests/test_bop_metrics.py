@@ -137,3 +137,40 @@ def test_matching_skips_invalid_ground_truth_and_handles_an_extra_axis():
     counts = bop_metrics.match_counts(errors, np.array([0.15, 0.5]), valid=np.array([False, True]))
     # Only ground truth 1 may be matched: τ0 error 0.2, τ1 error 0.2.
     assert counts.tolist() == [[0, 1], [0, 1]]
+
+
+def _reference_errors(rotation_est, translation_est, rotation_gt, translation_gt, points, symmetries, camera=None):
+    """MSSD (or MSPD with ``camera``) as written in the BOP19 definition: one symmetry at a time,
+    the symmetric ground truth R_gt S_R, R_gt S_t + t_gt, plain loops."""
+    def camera_points(rotation, translation):
+        moved = points @ rotation.T + translation
+        if camera is None:
+            return moved
+        projected = moved @ camera.T
+        return projected[:, :2] / projected[:, 2:]
+
+    estimated = camera_points(rotation_est, translation_est)
+    errors = []
+    for symmetry_rotation, symmetry_translation in zip(*symmetries):
+        ground_truth = camera_points(rotation_gt @ symmetry_rotation, rotation_gt @ symmetry_translation + translation_gt)
+        errors.append(max(np.linalg.norm(a - b) for a, b in zip(estimated, ground_truth)))
+    return min(errors)
+
+
+def test_mssd_and_mspd_agree_with_the_definition_on_random_poses():
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-40, 40, size=(60, 3))
+    info = {"symmetries_discrete": [_four_by_four(_turn_z(180))],
+            "symmetries_continuous": [{"axis": [0, 1, 0], "offset": [2.0, 0.0, -3.0]}]}  # fmt: skip
+    symmetries = bop_metrics.symmetry_transformations(info, max_step=0.3)  # 11 turns, 22 in all
+    rotations_est = Rotation.random(3, random_state=1).as_matrix()
+    rotations_gt = Rotation.random(2, random_state=2).as_matrix()
+    translations_est = rng.normal(0, 20, (3, 3)) + [0, 0, 800]
+    translations_gt = rng.normal(0, 20, (2, 3)) + [0, 0, 800]
+    mssd = bop_metrics.mssd(rotations_est, translations_est, rotations_gt, translations_gt, points, symmetries)
+    mspd = bop_metrics.mspd(rotations_est, translations_est, rotations_gt, translations_gt, CAMERA, points, symmetries)
+    for e in range(3):
+        for g in range(2):
+            pose = (rotations_est[e], translations_est[e], rotations_gt[g], translations_gt[g], points, symmetries)
+            assert mssd[e, g] == pytest.approx(_reference_errors(*pose))
+            assert mspd[e, g] == pytest.approx(_reference_errors(*pose, camera=CAMERA))
