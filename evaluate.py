@@ -81,8 +81,8 @@ def _add_bop_scoring_options(subparsers):
     """``--targets`` for bop, and ``--output`` accepted after the dataset as well (BOP's usage)."""
     subparsers.choices["bop"].add_argument(
         "--targets", default=None,
-        help="BOP19 targets file for --score-bop-results (default: test_targets_bop19.json in PATH when present, "
-             "else every ground-truth instance with visib_fract > 0)",
+        help="BOP19 targets file for the BOP19 scores and --bop-results (default: test_targets_bop19.json in PATH "
+             "when present, else every ground-truth instance with visib_fract > 0)",
     )  # fmt: skip
     for subparser in subparsers.choices.values():
         # SUPPRESS: given here it sets args.output, absent it leaves the top-level value alone.
