@@ -320,7 +320,7 @@ def evaluate_bop(args, prediction_model, reader, input_size, objects):
 
     try:
         split = bop_results.BopSplit(reader.root, reader.split)
-        known = set(int(i) for i in reader.object_ids)
+        known = {int(i) for i in reader.object_ids}
         targets = {key: {obj: n for obj, n in wanted.items() if obj in known}
                    for key, wanted in split.targets(getattr(args, "targets", None)).items()}  # fmt: skip
         keys = [bop_results.image_key(reader.image_path(index)) for index in range(reader.size())]

@@ -16,7 +16,7 @@ def dataset(tmp_path_factory):
                           train_fraction=0.67, min_depth=400.0, max_depth=600.0)  # fmt: skip
     info_path = root / "train" / "000000" / "scene_gt_info.json"
     info = json.loads(info_path.read_text())
-    first = sorted(info, key=int)[0]
+    first = min(info, key=int)
     info[first][0]["visib_fract"] = 0.05
     info_path.write_text(json.dumps(info))
     return root, int(first)

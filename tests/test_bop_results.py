@@ -16,7 +16,6 @@ import evaluate
 import synthesize
 from eval import bop_results
 from generators.object_models import model_diameter, write_ply
-
 from tests.conftest import LMO_SAMPLE
 
 LMO_BOP = LMO_SAMPLE / "bop"
@@ -54,12 +53,12 @@ def _write_dataset(root, objects, images, width=WIDTH, height=HEIGHT, camera=CAM
     for obj_id, (points, faces, extra) in objects.items():
         write_ply(root / "models" / f"obj_{obj_id:06d}.ply", points, faces)
         minimum, size = points.min(0), points.max(0) - points.min(0)
-        info[str(obj_id)] = dict(diameter=model_diameter(points), min_x=minimum[0], min_y=minimum[1],
-                                 min_z=minimum[2], size_x=size[0], size_y=size[1], size_z=size[2], **extra)  # fmt: skip
+        info[str(obj_id)] = {"diameter": model_diameter(points), "min_x": minimum[0], "min_y": minimum[1],
+                             "min_z": minimum[2], "size_x": size[0], "size_y": size[1], "size_z": size[2], **extra}  # fmt: skip
     (root / "models" / "models_info.json").write_text(json.dumps(info))
     fx, fy, cx, cy = camera
-    (root / "camera.json").write_text(json.dumps(dict(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height,
-                                                      depth_scale=1.0)))  # fmt: skip
+    camera_file = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "width": width, "height": height, "depth_scale": 1.0}
+    (root / "camera.json").write_text(json.dumps(camera_file))
     scene = root / "test" / "000000"
     scene.mkdir(parents=True)
     matrix = synthesize.camera_matrix_for(width, height, camera)
@@ -211,7 +210,7 @@ def synthetic(tmp_path_factory):
 
 
 def test_synthetic_data_has_depth_in_bop_units(synthetic):
-    root, summary = synthetic
+    root, _ = synthetic
     split = bop_results.BopSplit(root, "test")
     assert split.has_depth
     camera = json.loads((root / "test" / "000000" / "scene_camera.json").read_text())
@@ -319,7 +318,7 @@ def test_r_not_a_rotation(tmp_path, box_split):
 
 def test_t_in_metres_warns(tmp_path, box_split):
     path = tmp_path / "metres.csv"
-    path.write_text("\n".join([HEADER, "0,0,1,0.9,1 0 0 0 1 0 0 0 1,0.01 -0.005 0.6,0.2"]) + "\n")
+    path.write_text(f"{HEADER}\n0,0,1,0.9,1 0 0 0 1 0 0 0 1,0.01 -0.005 0.6,0.2\n")
     with pytest.warns(UserWarning, match="metres"):
         bop_results.read_results(path, box_split)
 
@@ -347,7 +346,7 @@ def test_non_numeric_field_and_missing_file(tmp_path, box_split):
 
 def test_command_line_errors_are_one_line_exits(tmp_path, box_split):
     path = tmp_path / "bad.csv"
-    path.write_text("\n".join([HEADER, "0,0,9,0.9,1 0 0 0 1 0 0 0 1,10 -5 600,0.2"]) + "\n")
+    path.write_text(f"{HEADER}\n0,0,9,0.9,1 0 0 0 1 0 0 0 1,10 -5 600,0.2\n")
     with pytest.raises(SystemExit, match=r"bad.csv: line 2: obj_id 9"):
         evaluate.main(["--score-bop-results", str(path), "bop", box_split.root])
     with pytest.raises(SystemExit):  # argparse: --weights is required without --score-bop-results

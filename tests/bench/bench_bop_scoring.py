@@ -13,18 +13,18 @@ import os
 for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
-import argparse  # noqa: E402
-import pathlib  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
+import argparse
+import pathlib
+import sys
+import time
 
-import numpy as np  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
+import numpy as np
+from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
 
-import synthesize  # noqa: E402
-from eval import bop_results  # noqa: E402
+import synthesize
+from eval import bop_results
 
 TARGET_S = 60.0
 # Estimate noise: a few degrees and millimetres, so that the recalls sit between 0 and 1.
