@@ -416,3 +416,24 @@ def test_estimates_from_predictions_keep_inst_count_best_target_detections():
     everything = bop_results.estimates_from_predictions([(2, 7)], [prediction], [0.04], lambda label: (10, 20)[label])
     assert [(e.obj_id, e.score) for e in everything] == [(10, 0.9), (20, 0.5), (10, 0.2)]
     assert bop_results.image_key("/data/lmo/test/000002/rgb/000061.png") == (2, 61)
+
+
+def test_bop_results_predict_only_the_target_images(synthetic, tmp_path, monkeypatch):
+    from generators.bop import BOPGenerator
+
+    root, _ = synthetic
+    reader = BOPGenerator(str(root), train=False, split="test", input_size=128, six_dof_augmentation=False,
+                          color_augmentation=False, shuffle=False)  # fmt: skip
+    monkeypatch.setattr(evaluate, "load_prediction_model", lambda *args, **kwargs: _GroundTruthModel(reader, 128))
+    weights = tmp_path / "fake.weights.h5"
+    weights.write_bytes(b"")
+    first = min(bop_results.BopSplit(root, "test").images)
+    targets = tmp_path / "targets.json"
+    targets.write_text(json.dumps([{"scene_id": first[0], "im_id": first[1], "obj_id": 6, "inst_count": 1}]))
+    csv = tmp_path / "mine.csv"
+    evaluate.main(["--weights", str(weights), "--input-size", "128", "--bop-results", str(csv), "--no-progress",
+                   "bop", str(root), "--targets", str(targets)])  # fmt: skip
+    rows = bop_results.read_results(csv)
+    assert [(row.scene_id, row.im_id, row.obj_id) for row in rows] == [first + (6,)]
+    scores = evaluate.main(["--score-bop-results", str(csv), "bop", str(root), "--targets", str(targets)])
+    assert scores["AR"] == 1.0 and scores["num_targets"] == 1
