@@ -41,6 +41,7 @@ from generators.object_models import ModelFileError, load_models_info, load_ply
 
 RESULTS_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 TARGETS_FILENAME = "test_targets_bop19.json"
+EVALUATION_MODELS_FOLDER = "models_eval"
 # bop_toolkit refuses an image whose rows' times differ by more than this (seconds).
 TIME_TOLERANCE_S = 0.001
 # A CSV whose every ||t|| is below this was almost surely written in metres, not mm.
@@ -149,7 +150,9 @@ class BopSplit:
     """The ground truth of one BOP split, its cameras, depth images and object models.
 
     Args:
-        root (str): the BOP dataset folder (``models/``, ``camera.json``, the split folders).
+        root (str): the BOP dataset folder (``models/``, ``camera.json``, the split folders); the
+            models and ``models_info.json`` come from ``models_eval/`` when it exists, as in
+            bop_toolkit, else from ``models/``.
         split (str): the split folder, e.g. ``"test"``.
 
     Raises:
@@ -161,7 +164,10 @@ class BopSplit:
         self.split_dir = os.path.join(self.root, split)
         if not os.path.isdir(self.split_dir):
             raise BopResultsError(f"{self.split_dir}: split folder not found")
-        self.models_info_path = os.path.join(self.root, "models", "models_info.json")
+        # bop_toolkit scores with the evaluation models (uniformly resampled) when a dataset has them.
+        evaluation_models = os.path.join(self.root, EVALUATION_MODELS_FOLDER)
+        self.models_dir = evaluation_models if os.path.isdir(evaluation_models) else os.path.join(self.root, "models")
+        self.models_info_path = os.path.join(self.models_dir, "models_info.json")
         try:
             self.models_info = load_models_info(self.models_info_path)
         except (FileNotFoundError, ModelFileError) as error:
@@ -239,12 +245,16 @@ class BopSplit:
     def model(self, obj_id):
         """``load_ply`` of the object's model (points in mm, faces), read once."""
         if obj_id not in self._models:
-            path = os.path.join(self.root, "models", f"obj_{obj_id:06d}.ply")
+            path = self.model_path(obj_id)
             try:
                 self._models[obj_id] = load_ply(path)
             except (FileNotFoundError, ModelFileError) as error:
                 raise BopResultsError(str(error)) from error
         return self._models[obj_id]
+
+    def model_path(self, obj_id):
+        """The object's PLY file in :attr:`models_dir`."""
+        return os.path.join(self.models_dir, f"obj_{obj_id:06d}.ply")
 
     def symmetries(self, obj_id):
         """:func:`eval.bop_metrics.symmetry_transformations` of the object, computed once."""
@@ -515,8 +525,7 @@ def _vsd_errors(split, image, obj_id, estimates, gt_indices, depth, cache):
 
     model = split.model(obj_id)
     if model["faces"] is None:
-        raise BopResultsError(f"{os.path.join(split.root, 'models', f'obj_{obj_id:06d}.ply')}: "
-                              "VSD needs a mesh with faces")  # fmt: skip
+        raise BopResultsError(f"{split.model_path(obj_id)}: VSD needs a mesh with faces")
     diameter = split.models_info[obj_id]["diameter"]
     render = lambda rotation, translation: synthesize.render_depth(
         model["points"], model["faces"], rotation, translation, image.camera_matrix, image.width, image.height

@@ -437,3 +437,18 @@ def test_bop_results_predict_only_the_target_images(synthetic, tmp_path, monkeyp
     assert [(row.scene_id, row.im_id, row.obj_id) for row in rows] == [first + (6,)]
     scores = evaluate.main(["--score-bop-results", str(csv), "bop", str(root), "--targets", str(targets)])
     assert scores["AR"] == 1.0 and scores["num_targets"] == 1
+
+
+def test_models_eval_is_preferred_as_in_bop_toolkit(tmp_path):
+    root = _write_dataset(tmp_path, BOX_MODEL, {0: [(1, *BOX_POSE, 1.0)]})
+    rotation, translation = BOX_POSE
+    shifted = [_estimate(0, 1, rotation, np.add(translation, (0.12 * model_diameter(BOX), 0.0, 0.0)))]
+    assert _score(root, shifted)["AR_MSSD"] == pytest.approx(0.8)
+    # An evaluation model folder whose diameter is ten times larger: the same shift is 0.012 of it.
+    (root / "models_eval").mkdir()
+    info = json.loads((root / "models" / "models_info.json").read_text())
+    info["1"]["diameter"] *= 10
+    (root / "models_eval" / "models_info.json").write_text(json.dumps(info))
+    (root / "models_eval" / "obj_000001.ply").write_bytes((root / "models" / "obj_000001.ply").read_bytes())
+    assert bop_results.BopSplit(root, "test").models_dir == str(root / "models_eval")
+    assert _score(root, shifted)["AR_MSSD"] == 1.0
