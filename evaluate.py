@@ -30,6 +30,7 @@ import math
 import os
 import sys
 import time
+import warnings
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
@@ -255,7 +256,11 @@ def score_bop_results(args):
     try:
         split = bop_results.BopSplit(args.bop_path, args.test_split)
         targets = split.targets(args.targets)
-        estimates = bop_results.read_results(args.score_bop_results, split)
+        with warnings.catch_warnings(record=True) as caught:  # printed as one line each, below
+            warnings.simplefilter("always")
+            estimates = bop_results.read_results(args.score_bop_results, split)
+        for warning in caught:
+            print(f"warning: {warning.message}", file=sys.stderr)
         scores = bop_results.score_results(split, estimates, targets)
     except bop_results.BopResultsError as error:
         raise SystemExit(str(error)) from error

@@ -452,3 +452,12 @@ def test_models_eval_is_preferred_as_in_bop_toolkit(tmp_path):
     (root / "models_eval" / "obj_000001.ply").write_bytes((root / "models" / "obj_000001.ply").read_bytes())
     assert bop_results.BopSplit(root, "test").models_dir == str(root / "models_eval")
     assert _score(root, shifted)["AR_MSSD"] == 1.0
+
+
+def test_command_line_prints_the_metres_warning_as_one_line(tmp_path, box_split, capsys):
+    path = tmp_path / "metres.csv"
+    path.write_text(f"{HEADER}\n0,0,1,0.9,1 0 0 0 1 0 0 0 1,0.01 -0.005 0.6,0.2\n")
+    scores = evaluate.main(["--score-bop-results", str(path), "bop", box_split.root])
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert lines == [f"warning: {path}: every t is shorter than 10; BOP wants t in mm, these look like metres"]
+    assert scores["AR_MSSD"] == 0.0
