@@ -28,6 +28,7 @@ Example:
 """
 import collections
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -507,16 +508,27 @@ def estimates_from_predictions(keys, predictions, times, label_to_object_id, tar
 
 
 class _Tally:
-    """True positives and targets per object, per metric and threshold."""
+    """Targets and true positives per object; true positives per metric and threshold."""
 
     def __init__(self):
         self.targets = collections.Counter()
-        self.true_positives = {name: collections.defaultdict(lambda: 0) for name in METRIC_NAMES}
+        self.true_positives = {name: collections.defaultdict(functools.partial(np.zeros, _shape(name)))
+                               for name in METRIC_NAMES}  # fmt: skip
 
     def add(self, obj_id, num_targets, counts):
         self.targets[obj_id] += num_targets
         for name, count in counts.items():
-            self.true_positives[name][obj_id] = self.true_positives[name][obj_id] + count
+            self.true_positives[name][obj_id] += count
+
+    def recalls(self, name, obj_id=None):
+        """Recall per threshold of one object, or pooled over all targets when ``obj_id`` is None."""
+        if obj_id is None:
+            true_positives = sum(self.true_positives[name].values(), np.zeros(_shape(name)))
+            targets = sum(self.targets.values())
+        else:
+            true_positives, targets = self.true_positives[name][obj_id], self.targets[obj_id]
+        # bop_toolkit's calc_recall: 0 without targets.
+        return true_positives / targets if targets else np.zeros(_shape(name))
 
 
 def _vsd_errors(split, image, obj_id, estimates, gt_indices, depth, cache):
@@ -617,27 +629,13 @@ def score_results(split, estimates, targets, vsd=None):
     return _summarise(tally, use_vsd, scored, estimates)
 
 
-def _recalls(true_positives, num_targets):
-    return true_positives / num_targets if num_targets else np.zeros_like(true_positives, dtype=np.float64)
-
-
 def _summarise(tally, use_vsd, scored, estimates):
     names = [name for name in METRIC_NAMES if use_vsd or name != "VSD"]
-    total = sum(tally.targets.values())
-    recalls = {}
-    for name in names:
-        pooled = sum((np.asarray(v, dtype=np.float64) for v in tally.true_positives[name].values()),
-                     np.zeros(_shape(name)))  # fmt: skip
-        recalls[name] = _recalls(pooled, total)
+    recalls = {name: tally.recalls(name) for name in names}
     scores = _ar_keys({name: float(recalls[name].mean()) for name in names})
     per_object = {}
-    for obj_id in sorted(tally.targets):
-        count = tally.targets[obj_id]
-        object_ar = {
-            name: float(_recalls(np.asarray(tally.true_positives[name].get(obj_id, np.zeros(_shape(name))),
-                                            dtype=np.float64), count).mean()) if count else None
-            for name in names
-        }  # fmt: skip
+    for obj_id, count in sorted(tally.targets.items()):
+        object_ar = {name: float(tally.recalls(name, obj_id).mean()) if count else None for name in names}
         per_object[str(obj_id)] = dict(_ar_keys(object_ar), num_targets=int(count))
     times = {(e.scene_id, e.im_id): e.time for e in estimates}
     return dict(
@@ -645,7 +643,7 @@ def _summarise(tally, use_vsd, scored, estimates):
         recalls={name: recalls[name].tolist() for name in names},
         thresholds={"VSD": bop_metrics.VSD_THRESHOLDS.tolist(), "VSD_taus": bop_metrics.VSD_TAUS.tolist(),
                     "MSSD": bop_metrics.MSSD_THRESHOLDS.tolist(), "MSPD": bop_metrics.MSPD_THRESHOLDS_PX.tolist()},
-        num_targets=int(total), num_estimates=int(scored),
+        num_targets=int(sum(tally.targets.values())), num_estimates=int(scored),
         average_time_per_image=float(np.mean(list(times.values()))) if times and min(times.values()) >= 0 else None,
         per_object=per_object,
     )  # fmt: skip
