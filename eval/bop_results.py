@@ -603,7 +603,7 @@ def score_results(split, estimates, targets, vsd=None):
         split (BopSplit): the ground truth.
         estimates (list[Estimate]): e.g. from :func:`read_results`.
         targets (dict): from :meth:`BopSplit.targets`.
-        vsd (bool | None): compute VSD; None computes it when the split has depth images.
+        vsd (bool | None): compute VSD; None computes it when every target image has a depth image.
 
     Returns:
         dict: ``AR_VSD`` (None without VSD), ``AR_MSSD``, ``AR_MSPD``, ``AR`` (mean of those
@@ -612,7 +612,7 @@ def score_results(split, estimates, targets, vsd=None):
         (None when a row has no time) and ``per_object`` (obj_id -> the same AR keys and
         ``num_targets``).
     """
-    use_vsd = split.has_depth if vsd is None else vsd
+    use_vsd = all(split.images[key].depth_path for key in targets) if vsd is None else vsd
     grouped = collections.defaultdict(list)
     for estimate in estimates:
         grouped[(estimate.scene_id, estimate.im_id, estimate.obj_id)].append(estimate)
