@@ -45,8 +45,8 @@ def add_dataset_subparsers(parser):
     bop.add_argument("--test-split", default="test", help="test split folder (default: test)")
     bop.add_argument("--min-visible-fraction", type=float, default=None,
                      help="training split: skip instances with visib_fract (scene_gt_info.json) below this "
-                          "(default: 0.1, BOP's 10%% visibility rule that PBR training follows; the test split "
-                          "keeps all, its BOP19 targets decide what counts)")
+                          "(default: 0.1, BOP's rule that only instances at least 10%% visible are targets; the "
+                          "test split keeps all, its BOP19 targets decide what counts)")
     return subparsers
 
 

@@ -45,8 +45,8 @@ IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif")
 SYMMETRY_FIELDS = ("symmetries_discrete", "symmetries_continuous")
 # Training instances need at least this visible share of their silhouette (``visib_fract`` of
 # scene_gt_info.json): BOP counts an instance as a target only when at least 10% of it is visible
-# (Hodaň et al., ECCV 2018, Sec. 2.3 and bop_toolkit's visib_gt_min = 0.1), and PBR training
-# pipelines filter their renders the same way. The test split keeps every instance by default.
+# (Hodaň et al., ECCV 2018; bop_toolkit's visib_gt_min = 0.1), so an instance the benchmark would
+# never ask for is not taught either. The test split keeps every instance by default.
 DEFAULT_MIN_VISIBLE_FRACTION = 0.1
 
 
