@@ -63,7 +63,7 @@ setup(
     ],
     # Editable installs (`pip install -e .`, what the Makefile does) map these to the checkout;
     # the project runs from its checkout, as DESIGN.md says.
-    packages=["generators", "augmentor", "eval"],
+    packages=["generators", "augmentor", "eval", "synthesis"],
     install_requires=INSTALL_REQUIRES,
     extras_require=EXTRAS_REQUIRE,
     entry_points=ENTRY_POINTS,
