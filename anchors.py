@@ -31,8 +31,9 @@ NEGATIVE_IOU = 0.4
 STATE_POSITIVE = 1.0
 STATE_NEGATIVE = 0.0
 STATE_IGNORE = -1.0
-# keras-retinanet box-delta normalisation: mean 0, std 0.2 (docs/CONVENTIONS.md).
-BOX_DELTA_STD = 0.2
+# Added to box and anchor sizes before the division and log of the box encoding (the original's
+# ``utils/anchors.bbox_transform``).
+BOX_SIZE_EPSILON = 1e-7
 
 
 def feature_map_shapes(image_shape, strides=ANCHOR_STRIDES):
@@ -54,8 +55,10 @@ def feature_map_shapes(image_shape, strides=ANCHOR_STRIDES):
 def base_anchors(size, ratios=ANCHOR_RATIOS, scales=ANCHOR_SCALES):
     """The anchors of one location, centred on (0, 0).
 
-    The area is (size * scale)^2 and the ratio is height / width; ratio-major order, as
-    keras-retinanet.
+    The area is (size * scale)^2 and the ratio is height / width. Scale-major order,
+    k = scale_index * len(ratios) + ratio_index, as the original EfficientPose (its
+    ``utils/anchors.generate_anchors``): the heads' output channels follow this order, so
+    published weights only work with it.
 
     Args:
         size (float): base side length of the level.
@@ -63,10 +66,10 @@ def base_anchors(size, ratios=ANCHOR_RATIOS, scales=ANCHOR_SCALES):
         scales (tuple[float, ...]): multipliers of ``size``.
 
     Returns:
-        np.ndarray: (len(ratios) * len(scales), 4) x1, y1, x2, y2.
+        np.ndarray: (len(scales) * len(ratios), 4) x1, y1, x2, y2.
     """
-    ratio = np.repeat(np.asarray(ratios, dtype=np.float64), len(scales))
-    side = size * np.tile(np.asarray(scales, dtype=np.float64), len(ratios))
+    ratio = np.tile(np.asarray(ratios, dtype=np.float64), len(scales))
+    side = size * np.repeat(np.asarray(scales, dtype=np.float64), len(ratios))
     widths = side / np.sqrt(ratio)
     heights = widths * ratio
     return np.stack([-widths / 2, -heights / 2, widths / 2, heights / 2], axis=1)
@@ -147,18 +150,25 @@ def compute_iou(boxes, anchors, dtype=np.float32):
 
 
 def encode_box_deltas(anchors, boxes):
-    """Box regression targets: ((box - anchor) / anchor size) / 0.2 per corner.
+    """Box regression targets in EfficientDet's encoding, as the original EfficientPose.
+
+    (ty, tx, th, tw) = ((cy - cy_a) / h_a, (cx - cx_a) / w_a, log(h / h_a), log(w / w_a)), with
+    ``BOX_SIZE_EPSILON`` added to every size (the original's guard against log(0)); no scaling.
 
     Args:
         anchors (np.ndarray): (A, 4) x1, y1, x2, y2.
         boxes (np.ndarray): (A, 4) matched ground-truth boxes.
 
     Returns:
-        np.ndarray: (A, 4) float64 deltas.
+        np.ndarray: (A, 4) float64 deltas (ty, tx, th, tw).
     """
-    anchors = np.asarray(anchors, dtype=np.float64)
-    sizes = _anchor_sizes(anchors)
-    return (np.asarray(boxes, dtype=np.float64) - anchors) / sizes / BOX_DELTA_STD
+    anchor_cx, anchor_cy, anchor_w, anchor_h = _centre_size(anchors)
+    box_cx, box_cy, box_w, box_h = _centre_size(boxes)
+    anchor_w, anchor_h = anchor_w + BOX_SIZE_EPSILON, anchor_h + BOX_SIZE_EPSILON
+    box_w, box_h = box_w + BOX_SIZE_EPSILON, box_h + BOX_SIZE_EPSILON
+    return np.stack(
+        [(box_cy - anchor_cy) / anchor_h, (box_cx - anchor_cx) / anchor_w, np.log(box_h / anchor_h),
+         np.log(box_w / anchor_w)], axis=-1)  # fmt: skip
 
 
 def decode_box_deltas(anchors, deltas):
@@ -166,19 +176,25 @@ def decode_box_deltas(anchors, deltas):
 
     Args:
         anchors (np.ndarray): (..., A, 4) x1, y1, x2, y2.
-        deltas (np.ndarray): (..., A, 4).
+        deltas (np.ndarray): (..., A, 4) (ty, tx, th, tw).
 
     Returns:
         np.ndarray: (..., A, 4) boxes x1, y1, x2, y2, float64.
     """
-    anchors = np.asarray(anchors, dtype=np.float64)
-    return anchors + np.asarray(deltas, dtype=np.float64)[..., :4] * BOX_DELTA_STD * _anchor_sizes(anchors)
+    anchor_cx, anchor_cy, anchor_w, anchor_h = _centre_size(anchors)
+    deltas = np.asarray(deltas, dtype=np.float64)
+    cy = deltas[..., 0] * anchor_h + anchor_cy
+    cx = deltas[..., 1] * anchor_w + anchor_cx
+    h = np.exp(deltas[..., 2]) * anchor_h
+    w = np.exp(deltas[..., 3]) * anchor_w
+    return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=-1)
 
 
-def _anchor_sizes(anchors):
-    widths = anchors[..., 2] - anchors[..., 0]
-    heights = anchors[..., 3] - anchors[..., 1]
-    return np.stack([widths, heights, widths, heights], axis=-1)
+def _centre_size(boxes):
+    boxes = np.asarray(boxes, dtype=np.float64)
+    width = boxes[..., 2] - boxes[..., 0]
+    height = boxes[..., 3] - boxes[..., 1]
+    return boxes[..., 0] + width / 2, boxes[..., 1] + height / 2, width, height
 
 
 def encode_translation(translation_anchors, centers):

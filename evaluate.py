@@ -117,18 +117,14 @@ def resolve_settings(args):
 
 
 def load_prediction_model(weights, phi, num_classes, input_size, score_threshold):
-    """Builds the prediction model and loads ``weights`` into it by name (see model.load_weights_by_name)."""
-    import model as model_lib
+    """The prediction model, loaded strictly through ``runtime.load_keras_model`` (the original's
+    ``.h5`` files are converted in memory); a file that does not fit stops with the list of what differs."""
+    import runtime
 
-    if not os.path.isfile(weights):
-        raise SystemExit(f"--weights {weights}: file not found")
     try:
-        _, prediction_model = model_lib.build_EfficientPose(
-            phi, num_classes=num_classes, score_threshold=score_threshold, input_size=input_size, weights=weights
-        )
-    except (model_lib.WeightsUnavailableError, ValueError) as error:
-        raise SystemExit(f"--weights {weights}: {error}") from error
-    return prediction_model
+        return runtime.load_keras_model(weights, phi, num_classes, input_size, score_threshold)
+    except (runtime.ModelLoadError, FileNotFoundError) as error:
+        raise SystemExit(f"--weights: {error}") from error
 
 
 # --------------------------------------------------------------------------- tables

@@ -471,6 +471,31 @@ def _default_output(weights, export_format):
     return stem + ("_saved_model" if export_format == "saved_model" else "") + DEFAULT_EXTENSIONS[export_format]
 
 
+def _write_converted_info(weights, output, prediction_model):
+    """The ``training_info.json`` of an export made straight from one of the original's ``.h5`` files."""
+    import json
+
+    import convert_weights
+
+    if not convert_weights.is_original_weights_file(weights):
+        return None
+    original = convert_weights.read_original_weights(weights)
+    num_classes, width = original.class_count_and_width()
+    import model as model_lib
+
+    phi = next(phi for phi, parameters in model_lib.PHI_PARAMETERS.items() if parameters.bifpn_width == width)
+    info = convert_weights.converted_training_info(phi, num_classes, int(prediction_model.inputs[0].shape[1]),
+                                                   source=os.path.abspath(weights))  # fmt: skip
+    info["score_threshold"] = runtime.get_score_threshold(prediction_model)
+    folder = output if os.path.isdir(output) else os.path.dirname(os.path.abspath(output))
+    target = os.path.join(folder, runtime.TRAINING_INFO_FILENAME)
+    if os.path.exists(target):
+        return None
+    with open(target, "w", encoding="utf-8") as file:
+        json.dump(info, file, indent=2)
+    return target
+
+
 def _verify_image(path, prediction_model):
     """The preprocessed ``--verify-image``, or None for the default noise image."""
     if path is None:
@@ -507,9 +532,9 @@ def main(argv=None):
     start = time.perf_counter()
     export(prediction_model, args.export_format, output, overwrite=args.overwrite)
     print(f"exported {args.export_format} to {output} in {time.perf_counter() - start:.1f} s")
-    copied = runtime.copy_training_info(args.weights, output)
+    copied = runtime.copy_training_info(args.weights, output) or _write_converted_info(args.weights, output, prediction_model)
     if copied:
-        print(f"copied the training run's metadata to {copied}")
+        print(f"wrote the model's metadata to {copied}")
     if not args.no_verify:
         try:
             report = verify(prediction_model, output, args.export_format, args.threads,

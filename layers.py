@@ -25,9 +25,6 @@ PACKAGE = "EfficientPose"
 
 # Fast normalised fusion (EfficientDet, Tan et al. 2020, eq. 3): O = Σ w_i I_i / (ε + Σ w_j).
 FUSION_EPSILON = 1e-4
-# keras-retinanet box-delta normalisation (docs/CONVENTIONS.md).
-BOX_DELTA_MEAN = 0.0
-BOX_DELTA_STD = 0.2
 # FilterDetections defaults: the original's IoU 0.5 and 100 detections per image.
 NMS_IOU_THRESHOLD = 0.5
 MAX_DETECTIONS = 100
@@ -95,14 +92,14 @@ class wBiFPNAdd(keras.layers.Layer):  # the original's name, kept for familiarit
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
 class RegressBoxes(keras.layers.Layer):
-    """Decodes keras-retinanet box deltas into x1, y1, x2, y2 boxes in input pixels.
+    """Decodes EfficientDet box deltas (ty, tx, th, tw) into x1, y1, x2, y2 boxes in input pixels.
 
-    box = anchor + (delta · std + mean) · (anchor width, height, width, height).
+    cy = ty · h_a + cy_a, cx = tx · w_a + cx_a, h = exp(th) · h_a, w = exp(tw) · w_a: the
+    original EfficientPose's ``bbox_transform_inv`` (no scale factors); the NumPy reference is
+    ``anchors.decode_box_deltas``.
 
     Args:
         input_size (tuple[int, int]): (height, width) of the network input the anchors belong to.
-        mean (float): delta mean of the targets.
-        std (float): delta standard deviation of the targets (0.2).
         **kwargs: ``keras.layers.Layer`` arguments.
 
     Call args:
@@ -112,25 +109,38 @@ class RegressBoxes(keras.layers.Layer):
         (B, A, 4) boxes, input pixels.
     """
 
-    def __init__(self, input_size, mean=BOX_DELTA_MEAN, std=BOX_DELTA_STD, **kwargs):
+    def __init__(self, input_size, **kwargs):
         super().__init__(**kwargs)
         self.input_size = _check_input_size(input_size, "RegressBoxes")
-        self.mean = float(mean)
-        self.std = float(std)
-        self._anchor_boxes = _anchors_for(self.input_size)[0]
+        boxes = _anchors_for(self.input_size)[0]
+        sizes = boxes[:, 2:] - boxes[:, :2]
+        # (cy, cx) and (h, w) of the anchors, in the deltas' (y, x) order.
+        self._anchor_centres = (boxes[:, 1::-1] + sizes[:, ::-1] / 2).astype(np.float32)
+        self._anchor_sizes = sizes[:, ::-1].astype(np.float32)
 
     def call(self, deltas):
-        anchor_boxes = ops.convert_to_tensor(self._anchor_boxes, dtype=deltas.dtype)[None]
-        width = anchor_boxes[..., 2] - anchor_boxes[..., 0]
-        height = anchor_boxes[..., 3] - anchor_boxes[..., 1]
-        sizes = ops.stack([width, height, width, height], axis=-1)
-        return anchor_boxes + (deltas * self.std + self.mean) * sizes
+        centres = ops.convert_to_tensor(self._anchor_centres, dtype=deltas.dtype)[None]
+        sizes = ops.convert_to_tensor(self._anchor_sizes, dtype=deltas.dtype)[None]
+        centre_yx = deltas[..., :2] * sizes + centres
+        half_size_yx = ops.exp(deltas[..., 2:]) * sizes / 2
+        corners_yx = ops.concatenate([centre_yx - half_size_yx, centre_yx + half_size_yx], axis=-1)
+        return ops.take(corners_yx, [1, 0, 3, 2], axis=-1)  # (y1, x1, y2, x2) -> (x1, y1, x2, y2)
 
     def compute_output_shape(self, input_shape):
         return input_shape
 
     def get_config(self):
-        return {**super().get_config(), "input_size": list(self.input_size), "mean": self.mean, "std": self.std}
+        return {**super().get_config(), "input_size": list(self.input_size)}
+
+    @classmethod
+    def from_config(cls, config):
+        if "mean" in config or "std" in config:
+            raise ValueError(
+                "this model was saved by version 0.1 of this project, whose box deltas were keras-retinanet "
+                "corner deltas (mean/std) with ratio-major anchors; it cannot be decoded with the original's "
+                "numerics used since (docs/CONVENTIONS.md). Retrain it"
+            )
+        return cls(**config)
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)

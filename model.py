@@ -14,13 +14,16 @@ import math
 import pathlib
 
 import keras
+import numpy as np
 
 import layers as efficientpose_layers
+from anchors import NUM_ANCHORS_PER_LOCATION
 
 # BatchNormalization settings of EfficientDet / EfficientPose.
 BN_MOMENTUM = 0.997
 BN_EPSILON = 1e-4
-GN_EPSILON = 1e-5
+# TensorFlow-Addons' GroupNormalization default, which the original EfficientPose uses.
+GN_EPSILON = 1e-3
 # Prior probability of the class head's bias (RetinaNet, Lin et al. 2017, Sec. 4.1).
 CLASS_PRIOR_PROBABILITY = 0.01
 # The deepest pyramid level has stride 2^7: the input side must be a multiple of it so that the
@@ -127,12 +130,44 @@ def build_backbone(image_input, backbone_name, weights=None):
             f"EfficientPose) or a keras {backbone_name.lower()}_notop.h5 file."
         ) from error
     _name_preprocessing_layers(backbone)
+    if weights is None:
+        _set_imagenet_normalization(backbone)
     names = [layer.name for layer in backbone.layers]
     taps = []
     for group in BACKBONE_TAP_BLOCKS:
         last = [name for name in names if name.startswith(f"block{group}")][-1]
         taps.append(backbone.get_layer(last).output)
     return taps, backbone
+
+
+def _set_imagenet_normalization(backbone):
+    """Sets the in-graph Normalization to the ImageNet mean and standard deviation.
+
+    keras.applications leaves it at mean 0, variance 1 unless it loads ImageNet weights, and then
+    adds a second Rescaling by 1/sqrt(std) to match its own ported checkpoints. The original
+    EfficientPose normalises outside the network with (x / 255 - mean) / std, which is what
+    Rescaling(1/255) followed by this Normalization computes: the same network input, so its
+    weights (and models trained here) see what they were trained on.
+    """
+    from generators.common import IMAGENET_MEAN_RGB, IMAGENET_STD_RGB
+
+    for layer in backbone.layers:
+        if isinstance(layer, keras.layers.Normalization):
+            mean, variance, count = layer.get_weights()
+            set_layer_weights(layer, [np.asarray(IMAGENET_MEAN_RGB, mean.dtype).reshape(mean.shape),
+                                      np.square(np.asarray(IMAGENET_STD_RGB, variance.dtype)).reshape(variance.shape),
+                                      count])  # fmt: skip
+
+
+def set_layer_weights(layer, weights):
+    """``layer.set_weights`` that also refreshes a Normalization layer's cached mean and variance.
+
+    keras' Normalization copies its variables into constants when built (``finalize_state``);
+    ``set_weights`` alone would leave the old constants in the graph.
+    """
+    layer.set_weights(weights)
+    if isinstance(layer, keras.layers.Normalization):
+        layer.finalize_state()
 
 
 def _name_preprocessing_layers(backbone):
@@ -384,7 +419,7 @@ def _freeze(training_model, backbone, freeze_bn, freeze_backbone):
 def build_EfficientPose(  # the original's public name
     phi,
     num_classes,
-    num_anchors=9,
+    num_anchors=NUM_ANCHORS_PER_LOCATION,
     freeze_bn=False,
     freeze_backbone=False,
     score_threshold=0.5,
@@ -394,6 +429,7 @@ def build_EfficientPose(  # the original's public name
     num_rotation_parameters=3,
     original_bifpn_outputs=False,
     pre_nms_top_k=efficientpose_layers.PRE_NMS_TOP_K,
+    strict_weights=False,
 ):
     """Builds the EfficientPose training and prediction models.
 
@@ -417,6 +453,9 @@ def build_EfficientPose(  # the original's public name
         num_rotation_parameters (int): 3 for axis-angle.
         original_bifpn_outputs (bool): reproduce the original's BiFPN wiring (see build_bifpn).
         pre_nms_top_k (int): candidates kept before NMS (``FilterDetections``).
+        strict_weights (bool): a whole-network ``weights`` file must fit exactly (every weight
+            finds its layer, every layer gets its weights), else ``WeightsMismatchError``; False
+            (fine-tuning) loads what fits and prints what it skipped.
 
     Returns:
         tuple[keras.Model, keras.Model]: the training model, inputs [image, camera_parameters],
@@ -432,7 +471,7 @@ def build_EfficientPose(  # the original's public name
     if num_classes < 1:
         raise ValueError(f"num_classes must be >= 1, got {num_classes!r}")
     size = parameters.input_size
-    whole_model_weights = weights is not None and str(weights).endswith((".keras", ".weights.h5"))
+    whole_model_weights = weights is not None and _is_whole_network_file(weights)
     backbone_weights = None if whole_model_weights else weights
 
     # === Inputs ===
@@ -475,46 +514,150 @@ def build_EfficientPose(  # the original's public name
 
     _freeze(training_model, backbone, freeze_bn, freeze_backbone)
     if whole_model_weights:
-        load_weights_by_name(training_model, weights, skip_mismatch=True)
+        skipped = load_weights_by_name(training_model, weights, skip_mismatch=not strict_weights)
+        if skipped:
+            print(f"{weights}: {len(skipped)} layers left as initialised (not in the file, or another shape): "
+                  + ", ".join(skipped))  # fmt: skip
     return training_model, prediction_model
 
 
-def load_weights_by_name(model, path, skip_mismatch=True):
-    """Loads weights into ``model``, for transfer between class counts.
+def _is_whole_network_file(weights):
+    """A file with the whole network's weights (ours, or the original's), not a backbone's."""
+    if str(weights).endswith((".keras", ".weights.h5")):
+        return True
+    import convert_weights
 
-    - ``.keras`` archives are matched by layer name: every layer of ``model`` whose name exists in
-      the saved model with the same weight shapes gets its weights (works across class counts,
-      φ-independent layers, with or without pose heads).
-    - ``.weights.h5`` files (``model.save_weights``) carry no layer names; Keras matches them by
-      the model structure, so they transfer between models of the same φ and heads that differ
-      only in the class count; ``skip_mismatch`` skips the class head.
-    - legacy ``.h5`` files with layer names are matched by name by Keras.
+    return str(weights).endswith(".h5") and convert_weights.is_original_weights_file(str(weights))
+
+
+class WeightsMismatchError(ValueError):
+    """A weights file that does not fit the network: lists every unmatched layer and shape."""
+
+
+def _saved_layer_paths(model):
+    """{layer name: its group in a Keras 3 ``.weights.h5``} for a functional model.
+
+    Keras stores a functional model's layers by position, under ``layers/<snake_case class
+    name>[_<n>]`` numbered in ``model.layers`` order (``keras.src.saving.saving_lib``), not under
+    their own names; this reproduces that naming so a mismatch can be reported by layer name.
+    """
+    used, paths = {}, {}
+    for layer in model.layers:
+        base = keras.src.utils.naming.to_snake_case(type(layer).__name__)
+        count = used.get(base)
+        used[base] = 0 if count is None else count + 1
+        paths[layer.name] = f"layers/{base}" if count is None else f"layers/{base}_{count + 1}"
+    return paths
+
+
+def _weights_file_shapes(path):
+    """{group: [variable shapes in order]} of a Keras 3 ``.weights.h5``."""
+    import h5py
+
+    shapes = {}
+    try:
+        with h5py.File(path, "r") as file:
+            layers_group = file.get("layers")
+            if layers_group is None:
+                raise WeightsMismatchError(f"{path}: not a Keras 3 .weights.h5 file (no 'layers' group)")
+            for name, group in layers_group.items():
+                variables = group.get("vars")
+                if variables is not None and len(variables):
+                    shapes[f"layers/{name}"] = [tuple(variables[str(i)].shape) for i in range(len(variables))]
+    except OSError as error:
+        raise WeightsMismatchError(f"{path}: unreadable or truncated HDF5 file ({error})") from error
+    return shapes
+
+
+def _guess_phi(shapes):
+    """φ whose BiFPN width is the most frequent 1-D variable length of a weights file, or None."""
+    widths = {parameters.bifpn_width: phi for phi, parameters in sorted(PHI_PARAMETERS.items(), reverse=True)}
+    counts = collections.Counter(shape[0] for layer in shapes.values() for shape in layer if len(shape) == 1)
+    found = [(counts[width], phi) for width, phi in widths.items() if counts[width]]
+    return max(found)[1] if found else None
+
+
+def check_weights_file(model, path):
+    """Checks, before loading, that a ``.weights.h5`` holds exactly the weights of ``model``.
+
+    Args:
+        model (keras.Model): the training model to fill.
+        path (str): the weights file.
+
+    Raises:
+        WeightsMismatchError: listing the layers whose shapes differ, that the file lacks or that
+            only the file has, and which φ and class count the file looks like.
+    """
+    shapes = _weights_file_shapes(path)
+    paths = _saved_layer_paths(model)
+    expected = {paths[layer.name]: (layer.name, [tuple(w.shape) for w in layer.weights]) for layer in model.layers
+                if layer.weights}  # fmt: skip
+    differ = [f"{name}: file {shapes[group]}, network {want}" for group, (name, want) in expected.items()
+              if group in shapes and shapes[group] != want]  # fmt: skip
+    missing = [name for group, (name, _) in expected.items() if group not in shapes]
+    extra = [f"{group} {shapes[group]}" for group in shapes if group not in expected]
+    if not (differ or missing or extra):
+        return
+    lines = [(f"{path}: the weights do not fit this network ({len(differ)} layers differ in shape, "
+              f"{len(missing)} missing from the file, {len(extra)} only in the file)")]  # fmt: skip
+    for title, items in (("shapes differ", differ), ("missing from the file", missing), ("only in the file", extra)):
+        if items:
+            lines.append(f"  {title}: " + "; ".join(items[:6]) + (f"; … ({len(items) - 6} more)" if len(items) > 6 else ""))
+    phi = _guess_phi(shapes)
+    hint = f"the file looks like φ={phi}" if phi is not None else "the file's φ is unclear"
+    head = paths.get("class_net_predict")
+    if head in shapes and not missing and len(shapes[head][1]) == 4:
+        hint += f" with {shapes[head][1][-1] // NUM_ANCHORS_PER_LOCATION} classes"
+    lines.append(f"  {hint}; pass the --phi and --num-classes it was trained with (or keep its training_info.json beside it)")
+    raise WeightsMismatchError("\n".join(lines))
+
+
+def load_weights_by_name(model, path, skip_mismatch=False):
+    """Loads weights into ``model``: strictly, or (fine-tuning) skipping what does not fit.
+
+    - ``.weights.h5`` files (``model.save_weights``) are matched by the model structure, as Keras
+      does; strict loading checks every layer first (:func:`check_weights_file`).
+    - ``.keras`` archives are matched by layer name (works across class counts, with or without
+      pose heads).
+    - the original EfficientPose's Keras 2 ``.h5`` files (and the COCO EfficientDet files its
+      train.py starts from) go through ``convert_weights.load_original_weights``.
 
     Args:
         model (keras.Model): the model to fill.
         path (str | pathlib.Path): the weights file.
-        skip_mismatch (bool): skip layers whose shapes differ instead of raising.
+        skip_mismatch (bool): skip layers that do not fit instead of raising (train.py's
+            fine-tuning only).
 
     Returns:
-        list[str]: names of the layers that were skipped (empty for ``.weights.h5``, where Keras
-        only warns).
+        list[str]: names of the layers that were skipped or left fresh.
 
     Raises:
         WeightsUnavailableError: the file does not exist or has an unknown suffix.
-        ValueError: a shape mismatch with ``skip_mismatch=False``.
+        WeightsMismatchError: a layer does not fit, with ``skip_mismatch=False``.
     """
+    import convert_weights
+
     path = pathlib.Path(path)
     if not path.is_file():
         raise WeightsUnavailableError(f"weights file not found: {path}")
     name = path.name
+    if name.endswith(".h5") and convert_weights.is_original_weights_file(str(path)):
+        try:
+            report = convert_weights.load_original_weights(model, str(path), skip_mismatch=skip_mismatch)
+        except convert_weights.WeightsFormatError as error:
+            raise WeightsMismatchError(str(error)) from error
+        return report.mismatched + report.not_in_file
     if name.endswith(".weights.h5"):
-        model.load_weights(path, skip_mismatch=skip_mismatch)
-        return []
-    if name.endswith(".h5"):
-        model.load_weights(path, skip_mismatch=skip_mismatch, by_name=True)
+        if skip_mismatch:
+            model.load_weights(path, skip_mismatch=True)
+            return []
+        check_weights_file(model, str(path))
+        model.load_weights(path)
         return []
     if not name.endswith(".keras"):
-        raise WeightsUnavailableError(f"{path}: expected a .keras, .weights.h5 or .h5 file")
+        raise WeightsUnavailableError(
+            f"{path}: expected a .keras, .weights.h5 or the original EfficientPose's Keras 2 .h5 file"
+        )
     donor = keras.saving.load_model(path, compile=False, safe_mode=True)
     donor_layers = {layer.name: layer for layer in donor.layers}
     skipped = []
@@ -527,11 +670,14 @@ def load_weights_by_name(model, path, skip_mismatch=True):
             tuple(w.shape) for w in layer.weights
         ]
         if shapes_match:
-            layer.set_weights(source_weights)
+            set_layer_weights(layer, source_weights)
             continue
-        if source is not None and not skip_mismatch:
-            raise ValueError(f"{path}: layer {layer.name!r} has weights of a different shape")
         skipped.append(layer.name)
+    if skipped and not skip_mismatch:
+        raise WeightsMismatchError(
+            f"{path}: {len(skipped)} layers of the network have no weights of the same shape in the file: "
+            + ", ".join(skipped[:8]) + (" …" if len(skipped) > 8 else "")
+        )
     return skipped
 
 
@@ -620,5 +766,5 @@ def fold_batch_normalization(model):
         if layer.name in folded_norms or not layer.weights:
             continue
         weights = _folded_weights(layer, pairs[layer.name]) if layer.name in pairs else layer.get_weights()
-        folded.get_layer(layer.name).set_weights(weights)
+        set_layer_weights(folded.get_layer(layer.name), weights)
     return folded

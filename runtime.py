@@ -375,7 +375,12 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
             if score_threshold is not None:
                 set_score_threshold(loaded, score_threshold)
             return loaded
-    info = read_training_info(path) or {}
+    import convert_weights
+
+    original = path.lower().endswith(".h5") and convert_weights.is_original_weights_file(path)
+    info = {} if original else (read_training_info(path) or {})
+    if original:
+        phi, num_classes = _original_file_settings(path, phi, num_classes)
     phi = phi if phi is not None else info.get("phi")
     num_classes = num_classes if num_classes is not None else info.get("num_classes")
     if phi is None or num_classes is None:
@@ -390,11 +395,31 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
     try:
         _, prediction_model = model_lib.build_EfficientPose(
             int(phi), int(num_classes), input_size=input_size, score_threshold=float(score_threshold),
-            pose_heads=pose_heads, weights=path,
+            pose_heads=pose_heads, weights=path, strict_weights=True,
+            original_bifpn_outputs=original or bool(info.get("original_bifpn_outputs", False)),
         )
-    except (model_lib.WeightsUnavailableError, ValueError) as error:
-        raise ModelLoadError(f"{path}: cannot load weights for phi={phi}, {num_classes} classes ({error})") from error
+    except (model_lib.WeightsUnavailableError, ValueError, OSError) as error:
+        raise ModelLoadError(f"cannot load {path} as φ={phi} with {num_classes} classes: {error}") from error
     return prediction_model
+
+
+def _original_file_settings(path, phi, num_classes):
+    """φ and class count for an original file: the command line's, else what its shapes say."""
+    import convert_weights
+
+    try:
+        original = convert_weights.read_original_weights(path)
+    except convert_weights.WeightsFormatError as error:
+        raise ModelLoadError(str(error)) from error
+    file_classes, width = original.class_count_and_width()
+    import model as model_lib
+
+    phis = [candidate for candidate, parameters in model_lib.PHI_PARAMETERS.items() if parameters.bifpn_width == width]
+    phi = phi if phi is not None else (phis[0] if phis else None)
+    num_classes = num_classes if num_classes is not None else file_classes
+    print(f"{path}: the original EfficientPose's weights ({original.describe()}); converting them in memory "
+          "with its conventions (convert_weights.py writes them in this project's format)")  # fmt: skip
+    return phi, num_classes
 
 
 def _is_prediction_model(loaded):

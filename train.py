@@ -30,6 +30,7 @@ TensorBoard events go to ``--tensorboard-dir``.
 import argparse
 import datetime
 import importlib.util
+import json
 import os
 import sys
 
@@ -149,9 +150,11 @@ def build_parser():
     add("--input-size", type=int, default=None,
         help="square network input size, a multiple of 128 (default: the φ table's, 512 for φ=0)")
     add("--weights", default=None,
-        help="'imagenet' (keras' EfficientNet weights for the backbone, needs network), or a file loaded "
-             "by name with skip_mismatch: .keras / .weights.h5 of this project, or a keras EfficientNet "
-             "*_notop.h5 for the backbone (default: random initialisation)")
+        help="'imagenet' (keras' EfficientNet weights for the backbone, needs network), or a file to "
+             "fine-tune from, loading what fits and printing what it skipped: .keras / .weights.h5 of this "
+             "project, the original EfficientPose's .h5 or its COCO EfficientDet .h5 (the paper's recipe: "
+             "backbone, BiFPN and box net load, the class head and pose subnets start fresh), or a keras "
+             "EfficientNet *_notop.h5 for the backbone (default: random initialisation)")
     add("--freeze-backbone", action="store_true", help="do not train the EfficientNet backbone")
     add("--no-freeze-bn", action="store_true", help="train the batch-norm layers (frozen by default, as in the paper)")
     add("--freeze-bn", dest="no_freeze_bn", action="store_false", help="freeze batch norm even if the recipe does not")
@@ -335,6 +338,7 @@ def build_models(args, num_classes):
     weights = args.weights
     if weights not in (None, "imagenet") and not os.path.isfile(weights):
         raise SystemExit(f"--weights {weights}: file not found")
+    args.original_bifpn_outputs = _uses_original_wiring(args)
     try:
         models = model_lib.build_EfficientPose(
             args.phi,
@@ -344,12 +348,32 @@ def build_models(args, num_classes):
             score_threshold=args.score_threshold,
             input_size=args.input_size,
             weights=weights,
+            original_bifpn_outputs=args.original_bifpn_outputs,
         )
-    except model_lib.WeightsUnavailableError as error:
+    except (model_lib.WeightsUnavailableError, model_lib.WeightsMismatchError) as error:
         raise SystemExit(f"--weights {weights}: {error}") from error
     if args.bn_momentum is not None:
         set_batch_norm_momentum(models[0], args.bn_momentum)
     return models
+
+
+def _uses_original_wiring(args):
+    """The original's BiFPN wiring when fine-tuning its weights (COCO EfficientDet or EfficientPose
+    files were trained with it), or when resuming a run that used it."""
+    import convert_weights
+
+    if args.resume:
+        info_path = os.path.join(args.resume, training.TRAINING_INFO_FILENAME)
+        if os.path.isfile(info_path):
+            with open(info_path, encoding="utf-8") as file:
+                return bool(json.load(file).get("original_bifpn_outputs", False))
+        return False
+    weights = args.weights
+    if weights in (None, "imagenet") or not convert_weights.is_original_weights_file(weights):
+        return False
+    print(f"--weights {weights}: the original EfficientPose/EfficientDet format; fine-tuning from it with "
+          "the original BiFPN wiring (original_bifpn_outputs)")  # fmt: skip
+    return True
 
 
 def set_batch_norm_momentum(training_model, momentum):
@@ -409,6 +433,8 @@ def write_training_info(args, generator, snapshot_path, monitor):
         "best_checkpoint": best_checkpoint_name(args, monitor),
         "last_checkpoint": training.LAST_WEIGHTS_FILENAME,
         "recipe": args.recipe,
+        "original_bifpn_outputs": bool(getattr(args, "original_bifpn_outputs", False)),
+        "conventions": "original",
     }
     training.write_json_atomic(os.path.join(snapshot_path, training.TRAINING_INFO_FILENAME), info)
     return info

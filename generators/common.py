@@ -38,6 +38,12 @@ ROTATION_RANGE_DEGREES = (0.0, 360.0)
 SCALE_RANGE = (0.7, 1.3)
 # Dataset units per network depth unit: the network predicts metres, the datasets store mm.
 DEFAULT_TRANSLATION_SCALE = 1000.0
+# ImageNet statistics of RGB values in [0, 1]: the network normalises (x / 255 - mean) / std in-graph
+# (model._set_imagenet_normalization), as the original EfficientPose does in its generator.
+IMAGENET_MEAN_RGB = (0.485, 0.456, 0.406)
+IMAGENET_STD_RGB = (0.229, 0.224, 0.225)
+# The padding pixel: the original pads with 0 after normalisation, i.e. with the mean pixel.
+PAD_PIXEL = tuple(255.0 * mean for mean in IMAGENET_MEAN_RGB)
 # Tolerance on |RᵀR − I| for poses read from disk: real LM-O annotations deviate by up to 0.0094
 # (det up to 1.014), so they are accepted and projected onto the nearest rotation; a larger
 # deviation is a broken file.
@@ -109,14 +115,19 @@ def resize_image(image, input_size):
 
 
 def pad_image(image, input_size):
-    """Zero-pads right and bottom to (S, S, 3) float32."""
-    padded = np.zeros((input_size, input_size, 3), dtype=np.float32)
+    """Pads right and bottom to (S, S, 3) float32 with the mean pixel (``PAD_PIXEL``).
+
+    The original normalises first and pads with 0, so its padding is the mean pixel; padding
+    with the same value here gives the network the same input.
+    """
+    padded = np.empty((input_size, input_size, 3), dtype=np.float32)
+    padded[...] = PAD_PIXEL
     padded[: image.shape[0], : image.shape[1]] = image
     return padded
 
 
 def preprocess_image(image, input_size):
-    """Resizes the longer side to ``input_size`` and zero-pads right and bottom to a square.
+    """Resizes the longer side to ``input_size`` and pads right and bottom to a square (mean pixel).
 
     Pixel values stay in [0, 255]: ``keras.applications.EfficientNet*`` normalises in-graph.
 
@@ -571,7 +582,7 @@ class Generator(keras.utils.PyDataset):
             image, mask, annotations, augmentation = self._random_6dof(image, mask, annotations, camera_matrix, rng)
         resized, image_scale = resize_image(image, self.input_size)
         if color:
-            # At network resolution (before padding): cheaper, and the zero padding stays zero.
+            # At network resolution (before padding): cheaper, and the padding stays the mean pixel.
             resized = self.color_augmenter(resized, rng)
         network_image = pad_image(resized, self.input_size)
         targets = self.compute_targets(annotations, camera_matrix, image_scale)

@@ -11,6 +11,18 @@ LMO_SAMPLE = pathlib.Path(
     os.environ.get("LMO_SAMPLE", REPO_ROOT.parent / "shared" / "data" / "lmo_sample")
 )
 
+ORIGINAL_WEIGHTS = pathlib.Path(
+    os.environ.get("ORIGINAL_WEIGHTS", REPO_ROOT.parent / "shared" / "data" / "original_weights")
+)
+
+
+@pytest.fixture(scope="session")
+def original_weights_fixture():
+    """Folder of the fixture written by the original EfficientPose code, or skip."""
+    if not (ORIGINAL_WEIGHTS / "original_phi0_1class.h5").is_file():
+        pytest.skip(f"original weights fixture not found at {ORIGINAL_WEIGHTS}")
+    return ORIGINAL_WEIGHTS
+
 
 @pytest.fixture(scope="session")
 def lmo_sample():

@@ -30,12 +30,15 @@ def test_first_anchors_are_hand_computed():
     anchors, translation_anchors = anchor_lib.anchors_for_shape((64, 64))
     # Location (row 0, column 0) of P3: centre (4, 4), stride 8, size 32.
     np.testing.assert_allclose(anchors[0], [4 - 16, 4 - 16, 4 + 16, 4 + 16], atol=1e-5)
-    # Ratio 0.5 (height / width), scale 1: area 32², w = 32 / sqrt(0.5), h = 32 * sqrt(0.5).
+    # Scale-major, as the original: k = scale * 3 + ratio, ratios (1, 0.5, 2).
+    # k = 1: ratio 0.5 (height / width), scale 1: area 32², w = 32 / sqrt(0.5), h = 32 * sqrt(0.5).
     half_w, half_h = 16 / np.sqrt(0.5), 16 * np.sqrt(0.5)
-    np.testing.assert_allclose(anchors[3], [4 - half_w, 4 - half_h, 4 + half_w, 4 + half_h], atol=1e-4)
-    # Ratio 1, scale 2^(2/3).
+    np.testing.assert_allclose(anchors[1], [4 - half_w, 4 - half_h, 4 + half_w, 4 + half_h], atol=1e-4)
+    # k = 6: ratio 1, scale 2^(2/3); k = 5: ratio 2, scale 2^(1/3): w = 32·2^(1/3) / sqrt(2), h = 2w.
     half = 16 * 2 ** (2 / 3)
-    np.testing.assert_allclose(anchors[2], [4 - half, 4 - half, 4 + half, 4 + half], atol=1e-4)
+    np.testing.assert_allclose(anchors[6], [4 - half, 4 - half, 4 + half, 4 + half], atol=1e-4)
+    half_w = 16 * 2 ** (1 / 3) / np.sqrt(2)
+    np.testing.assert_allclose(anchors[5], [4 - half_w, 4 - 2 * half_w, 4 + half_w, 4 + 2 * half_w], atol=1e-4)
     np.testing.assert_allclose(translation_anchors[:9], np.tile([4, 4, 8], (9, 1)))
     # Next location is one column to the right.
     np.testing.assert_allclose(translation_anchors[9], [12, 4, 8])
@@ -88,8 +91,9 @@ def test_hand_made_states():
     np.testing.assert_allclose(transformation[3, anchor_lib.CENTER_OFFSET_COLUMNS], [0.0, -0.5])
     assert transformation[0, anchor_lib.SYMMETRIC_COLUMN] == 1 and transformation[3, anchor_lib.SYMMETRIC_COLUMN] == 0
     assert transformation[0, anchor_lib.CLASS_COLUMN] == 1 and transformation[3, anchor_lib.CLASS_COLUMN] == 0
-    # Box deltas of the forced anchor, by hand: (gt - anchor) / 10 / 0.2 for y2: (103 - 110) / 10 / 0.2.
-    np.testing.assert_allclose(targets["regression"][3, :4], [0, 0, 0, -3.5], atol=1e-6)
+    # Box deltas (ty, tx, th, tw) of the forced anchor, by hand (EfficientDet encoding, as the original):
+    # anchor centre y 105, height 10; gt centre y 101.5, height 3: ty = -3.5 / 10, th = log(3 / 10).
+    np.testing.assert_allclose(targets["regression"][3, :4], [-0.35, 0, np.log(0.3), 0], atol=1e-6)
 
 
 def test_no_annotations_gives_all_negative():

@@ -86,3 +86,11 @@ def test_accuracy_curve_plot_and_json_have_every_instance(tmp_path):
     assert data["per_object"]["ape"]["per_instance_distances"]["add"] == [0.0, 30.0]
     evaluate.save_plot(results, objects, tmp_path / "p.png")
     assert (tmp_path / "p.png").stat().st_size > 1000
+
+
+def test_wrong_phi_or_class_count_fails_strictly_with_what_the_file_looks_like(checkpoint, tmp_path):
+    """A φ=0, 2-class checkpoint asked for as φ=1, or with another class count, is never half-loaded."""
+    root, weights = checkpoint
+    with pytest.raises(SystemExit, match=r"looks like φ=0") as raised:
+        evaluate.main(["--weights", str(weights), "--phi", "1", "--input-size", "128", "--no-progress", "occlusion", root])
+    assert "missing from the file" in str(raised.value) or "shapes differ" in str(raised.value)

@@ -223,7 +223,8 @@ def test_preprocess_image_resizes_longer_side_and_pads():
     network_image, scale = preprocess_image(image, 256)
     assert scale == pytest.approx(0.4) and network_image.shape == (256, 256, 3) and network_image.dtype == np.float32
     np.testing.assert_allclose(network_image[:192], cv2.resize(image, (256, 192), interpolation=cv2.INTER_LINEAR))
-    assert np.all(network_image[192:] == 0)
+    # The mean pixel: what the original's zero padding after normalisation is in pixels.
+    np.testing.assert_allclose(network_image[192:], np.broadcast_to([123.675, 116.28, 103.53], (64, 256, 3)), atol=1e-4)
     K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
     np.testing.assert_allclose(camera_parameters_vector(K, 0.4, 1000.0),
                                [572.4114, 573.57043, 325.2611, 242.04899, 1000.0, 0.4], rtol=1e-6)
@@ -383,3 +384,44 @@ def test_bop_malformed_json_and_missing_mask(synthetic, tmp_path):
     (scene / "scene_gt.json").write_text('{"0": [')
     with pytest.raises(DatasetError, match=r"scene_gt\.json: malformed JSON"):
         BOPGenerator(root, input_size=INPUT_SIZE)
+
+
+def _hide_object(path, mask_value):
+    """Erases one object from an image's merged mask: fully occluded, as LM-O has them."""
+    mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert (mask == mask_value).any()
+    mask[mask == mask_value] = 0
+    cv2.imwrite(str(path), mask)
+
+
+def test_occlusion_uses_only_valid_poses(synthetic, tmp_path):
+    root = tmp_path / "occlusion"
+    shutil.copytree(synthetic / "occlusion", root)
+    folder = root / "data" / "02"
+    generator = OcclusionGenerator(root, train=True, input_size=INPUT_SIZE)
+    assert generator.excluded_poses == 0
+    image_id = generator.image_ids[0]
+    object_id = generator.label_to_object_id(int(generator.load_annotations(0)["labels"][0]))
+    name = generator.class_names[generator.object_id_to_label(object_id)]
+    _hide_object(generator.mask_path(0), generator.mask_values_by_id[object_id])
+    # Still listed as valid: the clear error stays.
+    with pytest.raises(DatasetError, match=f"empty mask for object {object_id} in the training split"):
+        OcclusionGenerator(root, train=True, input_size=INPUT_SIZE).load_annotations(0)
+    listed = [path for path in (folder / "valid_poses" / name).glob("*.txt")
+              if int(path.read_text().split()[-1]) == int(image_id)]  # fmt: skip
+    assert len(listed) == 1
+    listed[0].unlink()
+    generator = OcclusionGenerator(root, train=True, input_size=INPUT_SIZE)
+    assert generator.excluded_poses == 1
+    labels = generator.load_annotations(0)["labels"]
+    assert generator.object_id_to_label(object_id) not in labels.tolist()
+    shutil.rmtree(folder / "valid_poses" / name)
+    with pytest.raises(DatasetError, match=f"valid_poses/{name}: missing"):
+        OcclusionGenerator(root, train=True, input_size=INPUT_SIZE)
+
+
+def test_real_occlusion_training_split_reads_with_valid_poses(lmo_sample):
+    generator = OcclusionGenerator(lmo_sample / "linemod_preprocessed", train=True, input_size=INPUT_SIZE)
+    for index in range(generator.size()):
+        annotations = generator.load_annotations(index)
+        assert len(annotations["labels"]) == len(annotations["bboxes"])

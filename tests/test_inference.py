@@ -238,3 +238,15 @@ def test_prepare_inputs_is_the_training_preprocessing():
     np.testing.assert_array_equal(batch[0], expected)
     np.testing.assert_array_equal(camera[0], camera_parameters_vector(benchmark.LINEMOD_CAMERA, scale, 1000.0))
     assert scale == pytest.approx(INPUT_SIZE / 640)
+
+
+@pytest.mark.parametrize("option, value, expected", [
+    ("--num-classes", "3", r"looks like φ=0 with 8 classes"),
+    ("--phi", "1", r"looks like φ=0"),
+])  # fmt: skip
+def test_wrong_phi_or_class_count_is_refused_not_half_loaded(fresh_model, lmo_sample, tmp_path, option, value, expected):
+    with pytest.raises(SystemExit, match=expected):
+        inference.main(["--weights", str(fresh_model["weights"]), option, value, "--input",
+                        str(_linemod_dir(lmo_sample) / "rgb"), "--camera", "572.4114,573.57043,325.2611,242.04899",
+                        "--output", str(tmp_path / "out"), "--no-progress"])  # fmt: skip
+    assert not (tmp_path / "out").exists()

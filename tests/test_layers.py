@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+import anchors as anchor_lib
 import layers
 from anchors import anchors_for_shape
 from tests.layer_testing import run_layer_test
@@ -31,16 +32,18 @@ def test_wbifpn_add_fast_normalised_fusion(tmp_path):
 def test_regress_boxes_matches_numpy(tmp_path, tiny_anchors):
     anchors, _ = tiny_anchors
     deltas = np.random.default_rng(1).normal(size=(2, len(anchors), 4)).astype("float32")
-    kwargs = {"input_size": [128, 128], "mean": 0.05, "std": 0.1}
+    kwargs = {"input_size": [128, 128]}
     output = run_layer_test(layers.RegressBoxes, kwargs, deltas, tmp_path)
+    # The original's bbox_transform_inv, written out: deltas are (ty, tx, th, tw).
     a = anchors.astype(np.float64)
     width, height = a[:, 2] - a[:, 0], a[:, 3] - a[:, 1]
-    d = deltas.astype(np.float64) * 0.1 + 0.05
-    expected = np.stack(
-        [a[:, 0] + d[..., 0] * width, a[:, 1] + d[..., 1] * height, a[:, 2] + d[..., 2] * width, a[:, 3] + d[..., 3] * height],
-        axis=-1,
-    )
+    cx, cy = a[:, 0] + width / 2, a[:, 1] + height / 2
+    d = deltas.astype(np.float64)
+    new_cx, new_cy = cx + d[..., 1] * width, cy + d[..., 0] * height
+    new_w, new_h = np.exp(d[..., 3]) * width, np.exp(d[..., 2]) * height
+    expected = np.stack([new_cx - new_w / 2, new_cy - new_h / 2, new_cx + new_w / 2, new_cy + new_h / 2], axis=-1)
     np.testing.assert_allclose(output, expected, rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(output, anchor_lib.decode_box_deltas(anchors, deltas), rtol=1e-5, atol=1e-3)
 
 
 def test_regress_boxes_inverts_anchor_encoding(tiny_anchors):

@@ -1,5 +1,6 @@
 """outputs.atomic_output and export.py never delete or overwrite what they did not write."""
 import os
+import pathlib
 
 import pytest
 
@@ -16,20 +17,17 @@ def _unrelated_folder(tmp_path):
 
 def test_existing_unrelated_output_is_refused_and_left_untouched(tmp_path):
     folder = _unrelated_folder(tmp_path)
-    with pytest.raises(outputs.OutputError, match="my_work.*--overwrite"):
-        with outputs.atomic_output(folder) as staged:
-            os.mkdir(staged)
+    with pytest.raises(outputs.OutputError, match="my_work.*--overwrite"), outputs.atomic_output(folder) as staged:
+        os.mkdir(staged)
     assert (folder / "notes.txt").read_text() == "precious"
     assert sorted(os.listdir(tmp_path)) == ["my_work"]  # no staging folder left behind
 
 
 def test_overwrite_replaces_and_failure_midway_keeps_the_old_output(tmp_path):
     folder = _unrelated_folder(tmp_path)
-    with pytest.raises(RuntimeError):
-        with outputs.atomic_output(folder, overwrite=True) as staged:
-            os.mkdir(staged)
-            (tmp_path / "unused").touch()
-            raise RuntimeError("converter crashed")
+    with pytest.raises(RuntimeError), outputs.atomic_output(folder, overwrite=True) as staged:
+        os.mkdir(staged)
+        raise RuntimeError("converter crashed")
     assert (folder / "notes.txt").read_text() == "precious"
     with outputs.atomic_output(folder, overwrite=True) as staged:
         os.mkdir(staged)
@@ -41,8 +39,8 @@ def test_siblings_move_together_and_replaceable_outputs_are_replaced(tmp_path):
     target = tmp_path / "model.xml"
     for generation in ("old", "new"):
         with outputs.atomic_output(target, is_replaceable=lambda path: True) as staged:
-            open(staged, "w").write(generation)
-            open(staged[:-4] + ".bin", "w").write(generation)
+            pathlib.Path(staged).write_text(generation)
+            pathlib.Path(staged[:-4] + ".bin").write_text(generation)
         assert target.read_text() == (tmp_path / "model.bin").read_text() == generation
     assert sorted(os.listdir(tmp_path)) == ["model.bin", "model.xml"]
 
