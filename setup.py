@@ -35,6 +35,7 @@ ENTRY_POINTS = {
         "efficientpose-export=export:main",
         "efficientpose-benchmark=benchmark:main",
         "efficientpose-debug=debug:main",
+        "efficientpose-convert-weights=convert_weights:main",
     ]
 }
 
@@ -46,6 +47,7 @@ setup(
     py_modules=[
         "anchors",
         "benchmark",
+        "convert_weights",
         "debug",
         "evaluate",
         "export",
