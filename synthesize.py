@@ -64,13 +64,19 @@ Command line::
 
     python synthesize.py --out DIR [--layout linemod|occlusion|bop] [--num-objects K]
         [--num-images N] [--seed S]
+    python synthesize.py --out DIR --models DIR_OF_PLY_AND_MODELS_INFO [--object-ids 1,5]
+        [--backgrounds DIR] [--lighting varied] [--blur 1.0] [--noise 3]
 """
 
 import argparse
+import sys
+
+from generators.object_models import ModelFileError
 
 # Re-exported: tests, benchmarks and eval/bop_results.py (VSD) import these from ``synthesize``.
 from synthesis.dataset import (  # noqa: F401
     LAYOUTS,
+    LIGHTING_MODES,
     LINEMOD_CAMERA,
     LINEMOD_IMAGE_SIZE,
     Synthesizer,
@@ -80,8 +86,21 @@ from synthesis.dataset import (  # noqa: F401
 )
 from synthesis.meshes import MAX_OBJECTS, Mesh, SyntheticObject, _box, make_objects  # noqa: F401
 from synthesis.rasteriser import RenderResult, render, render_depth  # noqa: F401
-from synthesis.scenes import CANONICAL_ROTATION, Scene, mask_box, random_rotations, render_scene  # noqa: F401
-from synthesis.writers import BOP_DEPTH_SCALE, BOP_SCENE_ID, OCCLUSION_FOLDER, BopWriter, LinemodWriter  # noqa: F401
+from synthesis.scenes import (  # noqa: F401
+    CANONICAL_ROTATION,
+    Scene,
+    mask_box,
+    random_rotations,
+    render_scene,
+)
+from synthesis.user_models import ModelInputError, load_user_objects  # noqa: F401
+from synthesis.writers import (  # noqa: F401
+    BOP_DEPTH_SCALE,
+    BOP_SCENE_ID,
+    OCCLUSION_FOLDER,
+    BopWriter,
+    LinemodWriter,
+)
 
 
 def _camera_argument(text):
@@ -94,13 +113,33 @@ def _camera_argument(text):
     return tuple(values)
 
 
-def parse_args(argv=None):
-    parser = argparse.ArgumentParser(
-        description="Render a synthetic 6D-pose dataset in the Linemod, Occlusion or BOP layout."
-    )
+def _id_list(text):
+    try:
+        return [int(value) for value in text.split(",") if value.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integer ids, got {text!r}") from None
+
+
+def _color_argument(text):
+    try:
+        values = [int(value) for value in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(0 <= value <= 255 for value in values):
+        raise argparse.ArgumentTypeError(f"--object-color expects R,G,B in [0, 255], got {text!r}")
+    return tuple(values)
+
+
+def _add_dataset_options(parser):
     parser.add_argument("--out", required=True, help="output dataset root (created)")
-    parser.add_argument("--layout", choices=LAYOUTS, default="linemod", help="on-disk layout (default: linemod)")
-    parser.add_argument("--num-objects", type=int, default=3, help="number of distinct objects (default: 3)")
+    parser.add_argument(
+        "--layout", choices=LAYOUTS, default=None,
+        help="on-disk layout (default: bop with --models, linemod without)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--num-objects", type=int, default=None,
+        help="number of distinct procedural objects (default: 3; not with --models, see --object-ids)",
+    )  # fmt: skip
     parser.add_argument("--num-images", type=int, default=20, help="number of images (default: 20)")
     parser.add_argument(
         "--seed", type=int, default=0, help="random seed; the same seed gives identical files (default: 0)"
@@ -140,34 +179,121 @@ def parse_args(argv=None):
         help="rotations within this angle of a canonical view (upright, top visible) instead of uniform "
              "over all rotations (default: all rotations)",
     )  # fmt: skip
+
+
+def _add_model_options(parser):
+    group = parser.add_argument_group("your own models")
+    group.add_argument(
+        "--models", default=None, metavar="DIR",
+        help="render your models instead of procedural ones: DIR holds BOP's obj_OOOOOO.ply with "
+             "models_info.json, or Linemod's obj_NN.ply with models_info.yml (ids, diameters in mm and, "
+             "for BOP, symmetries come from that file). Vertex colours are used; textures and UV "
+             "coordinates are ignored (bake a texture into vertex colours first, e.g. in MeshLab)",
+    )  # fmt: skip
+    group.add_argument(
+        "--object-ids", type=_id_list, default=None, metavar="ID,ID",
+        help="render only these ids of the models_info file (default: all)",
+    )  # fmt: skip
+    group.add_argument(
+        "--symmetric-ids", type=_id_list, default=None, metavar="ID,ID",
+        help="exactly these objects are symmetric, overriding the models_info file (default: the file's "
+             "symmetries_discrete/continuous; Linemod's yml has none); an id without symmetry fields "
+             "gets a continuous one about the model z axis",
+    )  # fmt: skip
+    group.add_argument(
+        "--object-color", type=_color_argument, default=None, metavar="R,G,B",
+        help="uniform colour of models without vertex colours (default: 180,180,180)",
+    )  # fmt: skip
+    group.add_argument(
+        "--model-scale", type=float, default=1.0,
+        help="factor on the model coordinates and diameters; 1000 turns a model in metres into mm (default: 1)",
+    )  # fmt: skip
+
+
+def _add_photo_options(parser):
+    group = parser.add_argument_group("backgrounds and photo realism")
+    group.add_argument(
+        "--backgrounds", default=None, metavar="DIR",
+        help="your own photos as backgrounds (any size; random crops resized to the image) instead of "
+             "the photographs bundled with scikit-image",
+    )  # fmt: skip
+    group.add_argument(
+        "--lighting", choices=LIGHTING_MODES, default="standard",
+        help="standard: a random light towards the camera side; varied: any direction facing the "
+             "camera, a wider ambient range and an intensity factor per image (default: standard)",
+    )  # fmt: skip
+    group.add_argument(
+        "--blur", type=float, default=0.0, metavar="SIGMA",
+        help="Gaussian blur with a random sigma in [0, SIGMA] px per image (default: 0, none)",
+    )  # fmt: skip
+    group.add_argument(
+        "--noise", type=float, default=0.0, metavar="STD",
+        help="Gaussian sensor noise of this std in grey levels, 0-255 (default: 0, none)",
+    )  # fmt: skip
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(
+        description="Render a synthetic 6D-pose dataset in the Linemod, Occlusion or BOP layout, from "
+        "procedural objects or your own PLY models."
+    )
+    _add_dataset_options(parser)
+    _add_model_options(parser)
+    _add_photo_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.models is not None and args.num_objects is not None:
+        parser.error("--num-objects is for procedural objects; with --models choose them with --object-ids")
+    if args.models is None:
+        for option in ("object_ids", "symmetric_ids", "object_color"):
+            if getattr(args, option) is not None:
+                parser.error(f"--{option.replace('_', '-')} needs --models")
+    return args
 
 
 def main(argv=None):
-    """Command-line entry point; returns the summary dict."""
+    """Command-line entry point; returns the summary dict.
+
+    Errors in the user's files (a model, a models_info file, a background folder) end the
+    program with one line that names the file.
+    """
     args = parse_args(argv)
-    summary = synthesize(
-        args.out,
-        layout=args.layout,
-        num_objects=args.num_objects,
-        num_images=args.num_images,
-        seed=args.seed,
-        train_fraction=args.train_fraction,
-        width=args.width,
-        height=args.height,
-        camera=args.camera,
-        instances_per_object=args.instances_per_object,
-        min_depth=args.min_depth,
-        max_depth=args.max_depth,
-        occlusion=args.occlusion,
-        min_visible_fraction=args.min_visible,
-        max_rotation_deg=args.max_rotation_deg,
-        progress=not args.quiet,
-    )
+    try:
+        summary = synthesize(args.out, progress=not args.quiet, **_synthesize_options(args))
+    except (ModelFileError, ValueError, FileNotFoundError, RuntimeError) as error:
+        print(f"synthesize.py: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
     if not args.quiet:
         _print_summary(summary)
     return summary
+
+
+def _synthesize_options(args):
+    return {
+        "layout": args.layout,
+        "num_objects": 3 if args.num_objects is None else args.num_objects,
+        "num_images": args.num_images,
+        "seed": args.seed,
+        "train_fraction": args.train_fraction,
+        "width": args.width,
+        "height": args.height,
+        "camera": args.camera,
+        "instances_per_object": args.instances_per_object,
+        "min_depth": args.min_depth,
+        "max_depth": args.max_depth,
+        "occlusion": args.occlusion,
+        "min_visible_fraction": args.min_visible,
+        "max_rotation_deg": args.max_rotation_deg,
+        "models_dir": args.models,
+        "object_ids": args.object_ids,
+        "symmetric_ids": args.symmetric_ids,
+        "object_color": args.object_color,
+        "model_scale": args.model_scale,
+        "backgrounds_dir": args.backgrounds,
+        "lighting": args.lighting,
+        "blur": args.blur,
+        "noise": args.noise,
+    }
 
 
 def _print_summary(summary):

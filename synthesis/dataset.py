@@ -7,9 +7,11 @@ from tqdm import tqdm
 
 from synthesis.meshes import make_objects
 from synthesis.scenes import _Backgrounds, _scene_record, render_scene
+from synthesis.user_models import check_models_fit, load_user_objects
 from synthesis.writers import OCCLUSION_FOLDER, BopWriter, LinemodWriter
 
 LAYOUTS = ("linemod", "occlusion", "bop")
+LIGHTING_MODES = ("standard", "varied")
 
 # Linemod's camera (Hinterstoisser et al. 2012), for 640x480 images.
 LINEMOD_CAMERA = (572.4114, 573.57043, 325.2611, 242.04899)
@@ -60,6 +62,24 @@ def _check_arguments(
         raise ValueError(f"max_rotation_deg must be in [0, 180] or None, got {max_rotation_deg}")
 
 
+def _check_photo_options(lighting, blur, noise, model_scale):
+    if lighting not in LIGHTING_MODES:
+        raise ValueError(f"lighting must be one of {LIGHTING_MODES}, got {lighting!r}")
+    if blur < 0 or noise < 0:
+        raise ValueError(f"blur and noise must be at least 0, got {blur}, {noise}")
+    if not model_scale > 0:
+        raise ValueError(f"model_scale must be positive, got {model_scale}")
+
+
+def _check_user_ids(objects, layout):
+    if layout == "occlusion" and any(obj.object_id == int(OCCLUSION_FOLDER) for obj in objects):
+        source = next(obj.source for obj in objects if obj.object_id == int(OCCLUSION_FOLDER))
+        raise ValueError(
+            f"{source}: object id {OCCLUSION_FOLDER} is the Occlusion folder data/{OCCLUSION_FOLDER} in the occlusion "
+            "layout: use --layout bop or linemod, or renumber the model"
+        )
+
+
 class Synthesizer:
     """Renders and writes one dataset image at a time (``synthesize`` drives it; the benchmark
     times :meth:`add_image`).
@@ -72,7 +92,7 @@ class Synthesizer:
     def __init__(
         self,
         out_dir,
-        layout="linemod",
+        layout=None,
         num_objects=3,
         num_images=20,
         seed=0,
@@ -86,7 +106,19 @@ class Synthesizer:
         occlusion=0.3,
         min_visible_fraction=0.5,
         max_rotation_deg=None,
+        models_dir=None,
+        object_ids=None,
+        symmetric_ids=None,
+        object_color=None,
+        model_scale=1.0,
+        backgrounds_dir=None,
+        lighting="standard",
+        blur=0.0,
+        noise=0.0,
     ):
+        if layout is None:
+            layout = "bop" if models_dir is not None else "linemod"
+        _check_photo_options(lighting, blur, noise, model_scale)
         _check_arguments(
             layout,
             num_images,
@@ -102,7 +134,14 @@ class Synthesizer:
         self.camera_matrix = camera_matrix_for(width, height, camera)
         # Independent streams per image: image k does not change when num_images does.
         object_seed, split_seed, *self.image_seeds = np.random.SeedSequence(seed).spawn(2 + num_images)
-        self.objects = make_objects(num_objects, np.random.default_rng(object_seed))
+        depth_range = (min_depth, max_depth)
+        if models_dir is None:
+            self.objects = make_objects(num_objects, np.random.default_rng(object_seed))
+        else:
+            self.objects = load_user_objects(models_dir, object_ids, symmetric_ids, object_color, model_scale)
+            _check_user_ids(self.objects, layout)
+            check_models_fit(self.objects, self.camera_matrix, width, height, depth_range)
+        num_objects = len(self.objects)
         self.train_ids = split_image_ids(num_images, train_fraction, np.random.default_rng(split_seed))
         if layout == "bop":
             self.writer = BopWriter(self.root, self.objects, self.camera_matrix, width, height)
@@ -110,12 +149,15 @@ class Synthesizer:
             self.writer = LinemodWriter(self.root, self.objects, self.camera_matrix, occlusion=layout == "occlusion")
         self.instances = [index for index in range(num_objects) for _ in range(instances_per_object)]
         self.options = {
-            "depth_range": (min_depth, max_depth),
+            "depth_range": depth_range,
             "occlusion": occlusion,
             "min_visible_fraction": min_visible_fraction,
             "max_rotation_deg": max_rotation_deg,
+            "lighting": lighting,
+            "blur": blur,
+            "noise": noise,
         }
-        self.backgrounds = _Backgrounds()
+        self.backgrounds = _Backgrounds(backgrounds_dir)
 
     def add_image(self, image_id):
         """Renders image ``image_id`` and writes its files; returns its :class:`Scene`."""
@@ -142,13 +184,14 @@ class Synthesizer:
         return _summary(self.root, self.layout, self.objects, self.num_images, self.train_ids, self.camera_matrix)
 
 
-def synthesize(out_dir, layout="linemod", num_objects=3, num_images=20, seed=0, progress=False, **options):
+def synthesize(out_dir, layout=None, num_objects=3, num_images=20, seed=0, progress=False, **options):
     """Renders a dataset into ``out_dir``.
 
     Args:
         out_dir (str | os.PathLike): dataset root (created).
-        layout (str): ``linemod``, ``occlusion`` or ``bop`` (see the module docstring).
-        num_objects (int): number of distinct objects.
+        layout (str | None): ``linemod``, ``occlusion`` or ``bop`` (see synthesize.py's docstring);
+            None for ``bop`` with ``models_dir`` and ``linemod`` without.
+        num_objects (int): number of distinct procedural objects (ignored with ``models_dir``).
         num_images (int): number of images.
         seed (int): seed of everything; the same seed gives byte-identical files.
         progress (bool): show a tqdm progress bar.
@@ -161,14 +204,20 @@ def synthesize(out_dir, layout="linemod", num_objects=3, num_images=20, seed=0, 
             ``occlusion`` (float, 0.3): probability of placing an instance next to an earlier one;
             ``min_visible_fraction`` (float, 0.5): every instance keeps this share of its silhouette;
             ``max_rotation_deg`` (float | None, None): rotations within this angle of the canonical
-            view (``CANONICAL_ROTATION``) instead of uniform on SO(3).
+            view (``CANONICAL_ROTATION``) instead of uniform on SO(3);
+            ``models_dir`` (str | None, None): the user's PLYs and models_info file instead of
+            procedural objects; ``object_ids``, ``symmetric_ids``, ``object_color`` and
+            ``model_scale`` as :func:`synthesis.user_models.load_user_objects`;
+            ``backgrounds_dir`` (str | None, None): the user's photos instead of the bundled ones;
+            ``lighting`` (``standard`` | ``varied``), ``blur`` (px), ``noise`` (grey levels): see
+            :func:`synthesis.scenes.render_scene`.
 
     Returns:
         dict: ``root``, ``layout``, ``objects`` (id, name, symmetric, diameter), ``symmetric_ids``,
         ``num_images``, ``train_ids``, ``test_ids``, ``camera_matrix`` and ``paths``.
     """
     synthesizer = Synthesizer(out_dir, layout, num_objects, num_images, seed, **options)
-    for image_id in tqdm(range(num_images), desc=f"synthesize {layout}", unit="img", disable=not progress):
+    for image_id in tqdm(range(num_images), desc=f"synthesize {synthesizer.layout}", unit="img", disable=not progress):
         synthesizer.add_image(image_id)
     return synthesizer.finish()
 

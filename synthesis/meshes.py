@@ -52,6 +52,11 @@ class SyntheticObject:
         mesh (Mesh): geometry and colours, centred on its bounding box.
         symmetric (bool): rotationally symmetric about the model z axis.
         mask_value (int): value in Occlusion ``merged_masks``.
+        known_diameter (float | None): the diameter from a user's models_info file; None to
+            compute it from the mesh.
+        symmetries (dict | None): BOP ``symmetries_discrete``/``symmetries_continuous`` to write
+            into models_info.json; None writes a continuous z-axis symmetry when ``symmetric``.
+        source (str | None): the user's PLY file it was read from; None for procedural objects.
     """
 
     object_id: int
@@ -59,9 +64,15 @@ class SyntheticObject:
     mesh: Mesh
     symmetric: bool
     mask_value: int
+    known_diameter: float = None
+    symmetries: dict = None
+    source: str = None
 
     @property
     def diameter(self):
+        """The models_info diameter when one was read, else the mesh's."""
+        if self.known_diameter is not None:
+            return self.known_diameter
         return model_diameter(self.mesh.points)
 
 
@@ -255,7 +266,6 @@ def make_objects(num_objects, rng):
     if not 1 <= num_objects <= MAX_OBJECTS:
         raise ValueError(f"num_objects must be in [1, {MAX_OBJECTS}], got {num_objects}")
     ids = list(LMO_OBJECT_IDS) + list(range(13, 13 + MAX_OBJECTS))
-    extra_values = np.linspace(40, 250, MAX_OBJECTS).astype(int)
     objects = []
     for index in range(num_objects):
         kind = OBJECT_KINDS[index % len(OBJECT_KINDS)]
@@ -264,6 +274,12 @@ def make_objects(num_objects, rng):
         mesh = _centred_and_scaled(mesh, rng.uniform(MIN_DIAMETER_MM, MAX_DIAMETER_MM))
         cycle = index // len(OBJECT_KINDS)
         name = kind if cycle == 0 else f"{kind}{cycle + 1}"
-        mask_value = LMO_MASK_VALUES[index] if index < len(LMO_MASK_VALUES) else int(extra_values[index])
-        objects.append(SyntheticObject(ids[index], name, mesh, symmetric, mask_value))
+        objects.append(SyntheticObject(ids[index], name, mesh, symmetric, mask_value_for(index)))
     return objects
+
+
+def mask_value_for(index):
+    """The Occlusion ``merged_masks`` value of the ``index``-th object: LM-O's, then spread out."""
+    if index < len(LMO_MASK_VALUES):
+        return LMO_MASK_VALUES[index]
+    return int(np.linspace(40, 250, MAX_OBJECTS).astype(int)[index])

@@ -88,14 +88,20 @@ def _barycentrics(tri_uv, owner, px, py):
     return coefficients[..., 0] * px[:, None] + coefficients[..., 1] * py[:, None] + coefficients[..., 2]
 
 
-def _shaded_colors(mesh, rotation, light_direction, ambient):
-    """Lambertian vertex colours: ambient + (1 - ambient) max(0, n . l)."""
+def _shaded_colors(mesh, rotation, light_direction, ambient, intensity=1.0):
+    """Lambertian vertex colours: intensity (ambient + (1 - ambient) max(0, n . l))."""
     normals = mesh.normals @ rotation.T
     diffuse = np.clip(normals @ light_direction, 0.0, None)
-    return mesh.colors * (ambient + (1.0 - ambient) * diffuse)[:, None]
+    shade = ambient + (1.0 - ambient) * diffuse
+    if intensity != 1.0:  # the standard light stays bit-identical to earlier datasets
+        shade = shade * intensity
+    return mesh.colors * shade[:, None]
 
 
-def render(meshes, rotations, translations, camera_matrix, width, height, background, light_direction, ambient=0.45):
+def render(
+    meshes, rotations, translations, camera_matrix, width, height, background, light_direction, ambient=0.45,
+    intensity=1.0,
+):  # fmt: skip
     """Renders posed meshes over a background with a z-buffer and Lambertian shading.
 
     Args:
@@ -109,6 +115,7 @@ def render(meshes, rotations, translations, camera_matrix, width, height, backgr
         light_direction (np.ndarray): (3,) unit vector from the surface towards the light,
             camera frame.
         ambient (float): ambient share of the lighting, in [0, 1].
+        intensity (float): factor on the shaded colours (clipped to 255).
 
     Returns:
         RenderResult
@@ -129,7 +136,7 @@ def render(meshes, rotations, translations, camera_matrix, width, height, backgr
     image = background.reshape(-1, 3).copy()
     for index, (mesh, rotation) in enumerate(zip(meshes, rotations)):
         mine = nearest & (instance == index)
-        colors = _shaded_colors(mesh, rotation, light_direction, ambient)
+        colors = _shaded_colors(mesh, rotation, light_direction, ambient, intensity)
         corner_colors = colors[mesh.faces[face[mine]]]  # (M, 3 corners, 3 channels)
         shaded = np.einsum("mk,mkc->mc", barycentric[mine], corner_colors)
         image[pixel[mine]] = np.clip(np.rint(shaded), 0, 255).astype(np.uint8)

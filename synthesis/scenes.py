@@ -1,6 +1,7 @@
 """Scenes: backgrounds, random poses that keep every object in view, and one rendered image."""
 
 import dataclasses
+import os
 
 import cv2
 import numpy as np
@@ -14,6 +15,15 @@ BACKGROUND_IMAGES = (
     "immunohistochemistry", "brick", "grass", "gravel", "camera",
 )  # fmt: skip
 AMBIENT_RANGE = (0.35, 0.55)
+# --lighting varied: wider than the standard light, so that a detector does not learn one light.
+VARIED_AMBIENT_RANGE = (0.2, 0.6)
+INTENSITY_RANGE = (0.6, 1.3)
+# The light stays at least this much (of a unit normal draw) on the camera side, so that front
+# faces are lit.
+VARIED_LIGHT_MIN_FRONT = 0.3
+# Below this sigma a Gaussian blur changes no 8-bit pixel noticeably.
+MIN_BLUR_SIGMA = 0.3
+MAX_BACKGROUND_SIDE_PX = 2048
 # Projected models keep this many pixels from the image border.
 VIEW_MARGIN_PX = 2
 MAX_PLACEMENT_TRIES = 200
@@ -26,17 +36,18 @@ CANONICAL_ROTATION = Rotation.from_euler("x", 115.0, degrees=True) * Rotation.fr
 
 
 class _Backgrounds:
-    """Random crops of the photographs that ship with scikit-image, loaded once."""
+    """Random crops of background photographs, loaded once.
 
-    def __init__(self):
-        import skimage.data  # deferred: only the synthesiser needs scikit-image
+    Args:
+        directory (str | os.PathLike | None): the user's photos (any size; every file that
+            OpenCV reads, in name order); None for the photographs that ship with scikit-image.
 
-        self.photos = []
-        for name in BACKGROUND_IMAGES:
-            photo = np.asarray(getattr(skimage.data, name)())
-            if photo.ndim == 2:
-                photo = np.repeat(photo[..., None], 3, axis=-1)
-            self.photos.append(np.ascontiguousarray(photo[..., :3]))
+    Raises:
+        ValueError: ``directory`` is not a folder or holds no readable image (names the folder).
+    """
+
+    def __init__(self, directory=None):
+        self.photos = _bundled_photos() if directory is None else _user_photos(directory)
 
     def sample(self, rng, width, height):
         photo = self.photos[rng.integers(len(self.photos))]
@@ -50,6 +61,37 @@ class _Backgrounds:
         if rng.uniform() < 0.5:
             crop = crop[:, ::-1]
         return cv2.resize(np.ascontiguousarray(crop), (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+def _bundled_photos():
+    import skimage.data  # deferred: only the synthesiser needs scikit-image
+
+    photos = []
+    for name in BACKGROUND_IMAGES:
+        photo = np.asarray(getattr(skimage.data, name)())
+        if photo.ndim == 2:
+            photo = np.repeat(photo[..., None], 3, axis=-1)
+        photos.append(np.ascontiguousarray(photo[..., :3]))
+    return photos
+
+
+def _user_photos(directory):
+    directory = os.fspath(directory)
+    if not os.path.isdir(directory):
+        raise ValueError(f"--backgrounds {directory}: not a directory")
+    names = sorted(name for name in os.listdir(directory) if os.path.isfile(os.path.join(directory, name)))
+    photos = []
+    for name in names:
+        photo = cv2.imread(os.path.join(directory, name), cv2.IMREAD_COLOR)
+        if photo is None:
+            continue  # not an image (a README, a thumbnail database): skipped
+        scale = MAX_BACKGROUND_SIDE_PX / max(photo.shape[:2])
+        if scale < 1.0:  # large photos are cropped to 640x480 anyway; keep memory bounded
+            photo = cv2.resize(photo, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        photos.append(np.ascontiguousarray(cv2.cvtColor(photo, cv2.COLOR_BGR2RGB)))
+    if not photos:
+        raise ValueError(f"--backgrounds {directory}: no readable image among {len(names)} files (png, jpg, ...)")
+    return photos
 
 
 @dataclasses.dataclass
@@ -85,6 +127,25 @@ def mask_box(mask):
     if len(xs) == 0:
         return [-1, -1, -1, -1]
     return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+
+
+def _varied_light(rng):
+    """Any direction of the half space facing the camera, an intensity and an ambient share."""
+    direction = rng.normal(size=3)
+    direction[2] = -abs(direction[2]) - VARIED_LIGHT_MIN_FRONT
+    return direction / np.linalg.norm(direction), rng.uniform(*VARIED_AMBIENT_RANGE), rng.uniform(*INTENSITY_RANGE)
+
+
+def _photo_effects(image, blur, noise, rng):
+    """A random Gaussian blur (sigma up to ``blur`` px) and sensor noise (std ``noise`` levels)."""
+    if blur > 0:
+        sigma = rng.uniform(0.0, blur)
+        if sigma >= MIN_BLUR_SIGMA:
+            image = cv2.GaussianBlur(image, (0, 0), sigma)
+    if noise > 0:
+        noisy = image.astype(np.float32) + rng.normal(0.0, noise, image.shape).astype(np.float32)
+        image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    return image
 
 
 def _random_light(rng):
@@ -162,7 +223,10 @@ def render_scene(objects, instances, camera_matrix, width, height, options, back
         height (int): image height.
         options (dict): ``depth_range`` (mm, mm), ``occlusion`` (probability of placing an
             instance next to an earlier one), ``min_visible_fraction`` and, optionally,
-            ``max_rotation_deg`` (see :func:`random_rotations`).
+            ``max_rotation_deg`` (see :func:`random_rotations`), ``lighting`` (``standard``: a
+            random direction towards the camera side and ambient share; ``varied``: any direction
+            facing the camera, wider ambient range and an intensity factor), ``blur`` (largest
+            Gaussian sigma, px) and ``noise`` (Gaussian std, grey levels), applied to the image only.
         backgrounds (_Backgrounds): background photographs.
         rng (np.random.Generator): this image's random numbers.
 
@@ -175,7 +239,10 @@ def render_scene(objects, instances, camera_matrix, width, height, options, back
     """
     meshes = [objects[index].mesh for index in instances]
     background = backgrounds.sample(rng, width, height)
-    light, ambient = _random_light(rng), rng.uniform(*AMBIENT_RANGE)
+    if options.get("lighting", "standard") == "varied":
+        light, ambient, intensity = _varied_light(rng)
+    else:
+        light, ambient, intensity = _random_light(rng), rng.uniform(*AMBIENT_RANGE), 1.0
     for _ in range(MAX_SCENE_TRIES):
         rotations, translations = _random_poses(
             meshes, camera_matrix, width, height, options["depth_range"], options["occlusion"], rng,
@@ -185,10 +252,13 @@ def render_scene(objects, instances, camera_matrix, width, height, options, back
             continue
         rotations = np.round(rotations, POSE_DECIMALS)
         translations = np.round(translations, POSE_DECIMALS)
-        result = render(meshes, rotations, translations, camera_matrix, width, height, background, light, ambient)
+        result = render(
+            meshes, rotations, translations, camera_matrix, width, height, background, light, ambient, intensity
+        )
         full = result.masks.reshape(len(meshes), -1).sum(1)
         visible = result.visible_masks.reshape(len(meshes), -1).sum(1)
         if np.all(full > 0) and np.all(visible >= options["min_visible_fraction"] * full):
+            result.image = _photo_effects(result.image, options.get("blur", 0.0), options.get("noise", 0.0), rng)
             return result, rotations, translations
     raise RuntimeError(
         f"could not place {len(meshes)} objects in a {width}x{height} image at depths "

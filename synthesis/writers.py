@@ -245,7 +245,10 @@ class BopWriter:
             write_ply(models_dir / f"obj_{obj.object_id:06d}.ply", mesh.points, mesh.faces, mesh.colors, mesh.normals)
         for object_id, entry in _models_info(self.objects).items():
             entry = {key: _plain(value) for key, value in entry.items()}
-            if next(obj for obj in self.objects if obj.object_id == object_id).symmetric:
+            obj = next(obj for obj in self.objects if obj.object_id == object_id)
+            if obj.symmetric and obj.symmetries is not None:
+                entry.update(obj.symmetries)
+            elif obj.symmetric:
                 entry["symmetries_continuous"] = [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]
             lines.append(f'  "{object_id}": {json.dumps(entry)}')
         _write_text(models_dir / "models_info.json", "{\n" + ",\n".join(lines) + "\n}\n")
