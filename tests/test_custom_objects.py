@@ -8,13 +8,12 @@ in step: every command of the document is a command of the script.
 
 import json
 import os
+import pathlib
 import re
 import subprocess
 import sys
 
-import pytest
-
-from conftest import REPO_ROOT
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 SCRIPT = REPO_ROOT / "scripts" / "custom_objects.sh"
 DOCUMENT = REPO_ROOT / "docs" / "custom_objects.md"
@@ -25,7 +24,7 @@ SCRIPT_TIMEOUT_S = 600
 def _commands(text, prefix):
     """Commands that start with ``prefix`` + one of the walk-through's scripts, continuation lines joined."""
     joined = re.sub(r"\\\n\s*", " ", text)
-    pattern = re.compile(rf"^\s*{re.escape(prefix)} ({'|'.join(map(re.escape, WALK_THROUGH_SCRIPTS))})(.*)$", re.M)
+    pattern = re.compile(rf"^\s*{re.escape(prefix)} ({'|'.join(map(re.escape, WALK_THROUGH_SCRIPTS))})(.*)$", re.MULTILINE)
     return {(script, " ".join(rest.split())) for script, rest in pattern.findall(joined)}
 
 
@@ -41,7 +40,7 @@ def test_walk_through_script_runs_at_tiny_scale(lmo_sample, tmp_path):
     environment = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3")
     completed = subprocess.run(
         ["bash", str(SCRIPT), sys.executable, str(out), str(lmo_sample / "bop" / "models")],
-        cwd=REPO_ROOT, env=environment, capture_output=True, text=True, timeout=SCRIPT_TIMEOUT_S,
+        cwd=REPO_ROOT, env=environment, capture_output=True, text=True, timeout=SCRIPT_TIMEOUT_S, check=False,
     )  # fmt: skip
     assert completed.returncode == 0, completed.stdout[-3000:] + completed.stderr[-3000:]
     dataset = out / "dataset"

@@ -141,8 +141,8 @@ def test_uncoloured_model_gets_object_color_and_backgrounds_and_photo_effects(tm
     photos.mkdir()
     cv2.imwrite(str(photos / "wall.png"), np.full((50, 900, 3), (0, 255, 0), np.uint8))  # BGR green, odd size
     (photos / "notes.txt").write_text("not an image")
-    common = dict(num_images=1, width=160, height=120, seed=1, models_dir=str(models), backgrounds_dir=str(photos),
-                  min_depth=500.0, max_depth=700.0, occlusion=0.0)  # fmt: skip
+    common = {"num_images": 1, "width": 160, "height": 120, "seed": 1, "models_dir": str(models),
+              "backgrounds_dir": str(photos), "min_depth": 500.0, "max_depth": 700.0, "occlusion": 0.0}
     synthesize.synthesize(tmp_path / "plain", object_color=(0, 0, 255), **common)
     image = cv2.imread(str(next((tmp_path / "plain").glob("*/000000/rgb/*.png"))))[..., ::-1]
     background = np.all(image == (0, 255, 0), axis=-1)

@@ -18,7 +18,7 @@ import numpy as np
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO_ROOT))
 
-import synthesize  # noqa: E402
+import synthesize
 
 TARGET_IMAGES_PER_SECOND = 10.0
 DEFAULT_MODELS = REPO_ROOT.parent / "shared" / "data" / "lmo_sample" / "bop" / "models"
