@@ -16,14 +16,14 @@ venv: $(STAMP)
 
 # pytest exits 5 when it collects nothing; that must not pass as green.
 test: $(STAMP)
-	TF_CPP_MIN_LOG_LEVEL=2 $(PY) -m pytest -q -ra tests; rc=$$?; \
+	TF_CPP_MIN_LOG_LEVEL=3 $(PY) -m pytest -q -ra tests; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "no tests collected: failing"; exit 1; fi; exit $$rc
 
 demo: $(STAMP)
-	TF_CPP_MIN_LOG_LEVEL=2 bash scripts/demo.sh $(PY) $(DEMO_DIR)
+	TF_CPP_MIN_LOG_LEVEL=3 bash scripts/demo.sh $(PY) $(DEMO_DIR)
 
 bench: $(STAMP)
-	TF_CPP_MIN_LOG_LEVEL=2 $(PY) -m pytest -q -m large tests
+	TF_CPP_MIN_LOG_LEVEL=3 $(PY) -m pytest -q -m large tests
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

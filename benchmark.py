@@ -32,9 +32,13 @@ import argparse
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
+
+import cli
+import outputs
+
+cli.quiet_logs()
 
 import numpy as np
 
@@ -361,15 +365,25 @@ def benchmark_image(path=None, seed=0):
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def model_settings(args):
+    """(φ, class count, input size, original BiFPN wiring): the command line's, else the training_info.json beside --weights, else defaults."""
+    info = (runtime.read_training_info(args.weights) or {}) if args.weights else {}
+    phi = args.phi if args.phi is not None else info.get("phi", 0)
+    num_classes = args.num_classes if args.num_classes is not None else info.get("num_classes", DEFAULT_NUM_CLASSES)
+    input_size = args.input_size if args.input_size is not None else info.get("input_size")
+    return int(phi), int(num_classes), input_size, bool(info.get("original_bifpn_outputs", False))
+
+
 def build_controlled(args, pose_heads, image_rgb):
     """(CountControlledModel, input size) for EfficientPose or the vanilla EfficientDet."""
     import model as model_lib
     from inference import prepare_inputs
 
     weights = args.weights if pose_heads else None
+    phi, num_classes, input_size, original_wiring = model_settings(args)
     training_model, prediction_model = model_lib.build_EfficientPose(
-        args.phi, args.num_classes, input_size=args.input_size, score_threshold=0.0, pose_heads=pose_heads,
-        weights=weights,
+        phi, num_classes, input_size=input_size, score_threshold=0.0, pose_heads=pose_heads,
+        weights=weights, strict_weights=True, original_bifpn_outputs=original_wiring,
     )
     size = int(prediction_model.inputs[0].shape[1])
     image, camera = prepare_inputs(image_rgb, LINEMOD_CAMERA, size, 1000.0)
@@ -423,7 +437,8 @@ def _counts_for(args, backend):
 
 
 def _settings(args):
-    return {"phi": args.phi, "input_size": args.input_size, "num_classes": args.num_classes, "runs": args.runs,
+    phi, num_classes, input_size, _ = model_settings(args)
+    return {"phi": phi, "input_size": input_size, "num_classes": num_classes, "runs": args.runs,
             "warmup": args.warmup, "image": args.image or f"random {IMAGE_WIDTH}x{IMAGE_HEIGHT}",
             "backends": args.backend, "weights": args.weights,
             "openvino_precision": getattr(args, "openvino_precision", runtime.OPENVINO_DEFAULT_PRECISION),
@@ -516,9 +531,12 @@ def build_parser():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog="See the module docstring for how the object count is controlled.")
-    parser.add_argument("--phi", type=int, default=0, help="φ (default: %(default)s)")
+    parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
+    parser.add_argument("--phi", type=int, default=None, choices=range(8), metavar="{0..7}",
+                        help="φ (default: the training_info.json beside --weights, else 0)")
     parser.add_argument("--input-size", type=int, help="network input side (default: φ's, 512 at φ=0)")
-    parser.add_argument("--num-classes", type=int, default=DEFAULT_NUM_CLASSES, help="classes (default: %(default)s, as Occlusion)")
+    parser.add_argument("--num-classes", type=int, default=None,
+                        help=f"classes (default: the training_info.json beside --weights, else {DEFAULT_NUM_CLASSES}, as Occlusion)")
     parser.add_argument("--weights", help="trained EfficientPose weights (default: random, batch-norm calibrated)")
     parser.add_argument("--image", help="benchmark image, resized to 640x480 (default: random 640x480 noise)")
     parser.add_argument("--runs", type=int, default=DEFAULT_RUNS, help="timed runs (default: %(default)s)")
@@ -536,13 +554,26 @@ def build_parser():
     parser.add_argument("--openvino-precision", choices=("f32", "bf16"), default=runtime.OPENVINO_DEFAULT_PRECISION,
                         help="OpenVINO inference precision: f32 (default, matches Keras within 1e-3) or bf16 "
                              "(faster on CPUs with AVX512-BF16/AMX; its 8-bit mantissa is outside the 1e-3 parity of f32)")
-    parser.add_argument("--output", default="benchmark_output", help="folder for benchmark.json and the plot")
+    parser.add_argument("--output", default="benchmark_output",
+                        help="folder for benchmark.json and the plot; an existing one that this command did not "
+                             "write is refused")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --output folder whatever it holds")
     return parser
+
+
+BENCHMARK_JSON = "benchmark.json"
+BENCHMARK_PLOT = "runtime_vs_objects.png"
+
+
+def is_previous_output(path):
+    """A folder this command wrote: its JSON and plot, nothing else."""
+    return os.path.isdir(path) and set(os.listdir(path)) <= {BENCHMARK_JSON, BENCHMARK_PLOT}
 
 
 def main(argv=None):
     """Command-line entry point; prints the machine, Table 5 and the ratios; returns 0."""
     args = build_parser().parse_args(argv)
+    outputs.check_output(args.output, is_previous_output, args.overwrite)
     if any(count < 1 or count > 99 for count in args.objects or []):
         raise SystemExit("--objects: counts must be in 1..99")
     runtime.configure_tensorflow_threads(args.threads)
@@ -552,15 +583,14 @@ def main(argv=None):
           f"inter {machine.get('tf_inter_op_threads')}); GPUs: {machine.get('gpus') or 'none'}")
     results = run_benchmark(args)
     print(format_table5(results))
-    os.makedirs(args.output, exist_ok=True)
-    json_path = os.path.join(args.output, "benchmark.json")
-    with open(json_path, "w", encoding="utf-8") as file:
-        json.dump(results, file, indent=2)
-    plot_path = os.path.join(args.output, "runtime_vs_objects.png")
-    save_plot(results, plot_path)
-    print(f"\nwrote {json_path} and {plot_path}")
+    with outputs.atomic_output(args.output, is_previous_output, args.overwrite) as folder:
+        os.makedirs(folder)
+        with open(os.path.join(folder, BENCHMARK_JSON), "w", encoding="utf-8") as file:
+            json.dump(results, file, indent=2)
+        save_plot(results, os.path.join(folder, BENCHMARK_PLOT))
+    print(f"\nwrote {os.path.join(args.output, BENCHMARK_JSON)} and {os.path.join(args.output, BENCHMARK_PLOT)}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

@@ -29,7 +29,10 @@ import dataclasses
 import json
 import os
 import re
-import sys
+
+import cli
+
+cli.quiet_logs()
 
 import numpy as np
 
@@ -393,6 +396,7 @@ def build_parser():
     parser = argparse.ArgumentParser(
         description="Convert the original EfficientPose's Keras 2 .h5 weights to this port's .weights.h5 "
                     "(and write the training_info.json that evaluate.py, inference.py and export.py read).")  # fmt: skip
+    parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     parser.add_argument("weights", help="the original's .h5 file (save_weights or whole-model layout)")
     parser.add_argument("--phi", type=int, required=True, choices=range(8), metavar="{0..7}",
                         help="φ the file was trained with (the published Linemod/Occlusion files are φ=0)")
@@ -448,4 +452,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

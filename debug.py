@@ -19,9 +19,14 @@ The options may also follow the dataset subcommand.
 """
 import argparse
 import os
-import sys
 
 import cv2
+
+import cli
+import outputs
+
+cli.quiet_logs()
+
 import numpy as np
 
 import anchors as anchor_lib
@@ -38,14 +43,19 @@ def _add_options(parser, defaults=True):
     def default(value):
         return value if defaults else argparse.SUPPRESS
 
-    parser.add_argument("--out", default=default("debug_output"), help="output folder (default: debug_output)")
+    parser.add_argument("--out", default=default("debug_output"),
+                        help="output folder (default: debug_output); an existing one that this command did not "
+                             "write is refused")
+    parser.add_argument("--overwrite", action="store_true", default=default(False),
+                        help="replace an existing --out folder whatever it holds")
     parser.add_argument("--num-images", type=int, default=default(5), help="images to write (default: 5)")
     parser.add_argument("--augment", dest="augment", action="store_true", default=default(True),
                         help="apply 6D and colour augmentation (default)")
-    parser.add_argument("--no-augment", dest="augment", action="store_false", default=default(True),
+    parser.add_argument("--no-augment", dest="augment", action="store_false", default=argparse.SUPPRESS,
                         help="show the data without augmentation")
     parser.add_argument("--seed", type=int, default=default(0), help="augmentation seed (default: 0)")
-    parser.add_argument("--phi", type=int, default=default(0), help="EfficientPose phi: the input size (default: 0)")
+    parser.add_argument("--phi", type=int, default=default(0), choices=range(8), metavar="{0..7}",
+                        help="EfficientPose φ: the input size (default: 0)")
     parser.add_argument("--input-size", type=int, default=default(None), help="explicit input size, overrides --phi")
     parser.add_argument("--split", choices=("train", "test"), default=default("train"),
                         help="which split to read (default: train)")
@@ -53,8 +63,8 @@ def _add_options(parser, defaults=True):
 
 def build_parser():
     """The argument parser."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     _add_options(parser)
     subparsers = generators.add_dataset_subparsers(parser)
     for subparser in subparsers.choices.values():
@@ -115,6 +125,14 @@ def write_rgb(path, image):
         raise OSError(f"could not write {path}")
 
 
+DEBUG_IMAGE_SUFFIXES = ("_raw.png", "_network.png")
+
+
+def is_previous_output(path):
+    """A folder this command wrote: nothing but its ``NNNN_raw.png`` / ``NNNN_network.png`` images."""
+    return os.path.isdir(path) and all(name.endswith(DEBUG_IMAGE_SUFFIXES) for name in os.listdir(path))
+
+
 def main(argv=None):
     """Writes the debug images; returns the list of written paths.
 
@@ -122,26 +140,30 @@ def main(argv=None):
         argv (list[str] | None): command line (default: ``sys.argv[1:]``).
     """
     args = build_parser().parse_args(argv)
+    outputs.check_output(args.out, is_previous_output, args.overwrite, option="--out")
     generator = generators.create_generator(
         args, train=args.split == "train", phi=args.phi, input_size=args.input_size, seed=args.seed,
         six_dof_augmentation=args.augment, color_augmentation=args.augment, shuffle=False,
     )  # fmt: skip
-    os.makedirs(args.out, exist_ok=True)
-    written = []
-    for image_index in range(min(args.num_images, generator.size())):
-        sample = generator.load_sample(image_index)
-        raw_path = os.path.join(args.out, f"{image_index:04d}_raw.png")
-        network_path = os.path.join(args.out, f"{image_index:04d}_network.png")
-        write_rgb(raw_path, draw_raw(sample, generator))
-        network_image, num_positive = draw_network(sample, generator)
-        write_rgb(network_path, network_image)
-        augmentation = sample["augmentation"]
-        detail = f"angle {augmentation['angle']:.1f}°, scale {augmentation['scale']:.2f}" if augmentation else "no 6D"
-        print(f"{generator.image_path(image_index)}: {len(sample['annotations']['labels'])} objects, "
-              f"{num_positive} positive anchors, {detail} -> {raw_path}, {network_path}")
-        written += [raw_path, network_path]
-    return written
+    # Written beside the target and moved into place when complete: a failed run keeps the old output.
+    with outputs.atomic_output(args.out, is_previous_output, args.overwrite, option="--out") as folder:
+        os.makedirs(folder)
+        written = []
+        for image_index in range(min(args.num_images, generator.size())):
+            sample = generator.load_sample(image_index)
+            raw_path = os.path.join(folder, f"{image_index:04d}_raw.png")
+            network_path = os.path.join(folder, f"{image_index:04d}_network.png")
+            write_rgb(raw_path, draw_raw(sample, generator))
+            network_image, num_positive = draw_network(sample, generator)
+            write_rgb(network_path, network_image)
+            augmentation = sample["augmentation"]
+            detail = f"angle {augmentation['angle']:.1f}°, scale {augmentation['scale']:.2f}" if augmentation else "no 6D"
+            print(f"{generator.image_path(image_index)}: {len(sample['annotations']['labels'])} objects, "
+                  f"{num_positive} positive anchors, {detail} -> "
+                  f"{os.path.join(args.out, os.path.basename(raw_path))}, {os.path.join(args.out, os.path.basename(network_path))}")
+            written += [raw_path, network_path]
+    return [os.path.join(args.out, os.path.basename(path)) for path in written]
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    cli.run(main)

@@ -32,7 +32,10 @@ import sys
 import time
 import warnings
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+import cli
+import outputs
+
+cli.quiet_logs()
 
 import numpy as np
 from tqdm import tqdm
@@ -49,6 +52,11 @@ def build_parser():
     import generators
 
     parser = argparse.ArgumentParser(description="Evaluate an EfficientPose model and print the metrics table.")
+
+    parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing --output / --plot that this command did not write (otherwise "
+                             "such a file is refused before the evaluation starts)")
     parser.add_argument("--weights", default=None,
                         help="weights written by train.py (.weights.h5) or a saved model (.keras); "
                              "required unless --score-bop-results is given")
@@ -265,8 +273,7 @@ def score_bop_results(args):
           f"{scores['num_targets']} targets{vsd_note}\n")
     print(bop_results.format_scores(scores))
     if args.output:
-        with open(args.output, "w", encoding="utf-8") as file:
-            json.dump(scores, file, indent=2)
+        outputs.write_text(args.output, json.dumps(scores, indent=2), **_output_rule("scores", args))
         print(f"\nscores written to {args.output}")
     return scores
 
@@ -353,6 +360,27 @@ def evaluate_bop(args, prediction_model, reader, input_size, objects):
 # --------------------------------------------------------------------------- main
 
 
+# Per output option: (what a previous run of this command wrote there, so a rerun may replace it; option name).
+_OUTPUT_RULES = {
+    "output": (outputs.is_json_with_keys(("settings", "per_object")), "--output"),
+    "scores": (outputs.is_json_with_keys(("AR_MSSD", "AR_MSPD", "AR")), "--output"),
+    "plot": (outputs.is_matplotlib_png, "--plot"),
+}
+
+
+def check_outputs(args):
+    """Every output path is writable and holds nothing this command did not write, before any work."""
+    if args.output:
+        outputs.check_output(args.output, **_output_rule("scores" if args.score_bop_results else "output", args))
+    if args.plot:
+        outputs.check_output(args.plot, **_output_rule("plot", args))
+
+
+def _output_rule(kind, args):
+    is_replaceable, option = _OUTPUT_RULES[kind]
+    return {"is_replaceable": is_replaceable, "overwrite": args.overwrite, "option": option}
+
+
 def main(argv=None):
     """Evaluates and prints; returns the results dict of :func:`eval.evaluator.evaluate_predictions`.
 
@@ -363,6 +391,7 @@ def main(argv=None):
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_outputs(args)
     if args.score_bop_results:
         return score_bop_results(args)
     if args.weights is None:
@@ -404,15 +433,14 @@ def main(argv=None):
         payload = results_to_json(results, objects, settings)
         if bop_scores is not None:
             payload["bop19"] = bop_scores
-        with open(args.output, "w", encoding="utf-8") as file:
-            json.dump(payload, file, indent=2)
+        outputs.write_text(args.output, json.dumps(payload, indent=2), **_output_rule("output", args))
         print(f"\nmetrics written to {args.output}")
     if args.plot:
-        save_plot(results, objects, args.plot)
+        with outputs.atomic_output(args.plot, **_output_rule("plot", args)) as staged:
+            save_plot(results, objects, staged)
         print(f"accuracy curve written to {args.plot}")
     return results
 
 
 if __name__ == "__main__":
-    main()
-    sys.exit(0)
+    cli.run(main)

@@ -26,6 +26,10 @@ import sys
 import tempfile
 import time
 
+import cli
+
+cli.quiet_logs()
+
 import numpy as np
 
 import outputs
@@ -440,18 +444,21 @@ def verify(prediction_model, path, export_format, threads=None, image=None):
 
 
 def _parse_args(argv):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     parser.add_argument("--weights", required=True,
                         help="Keras model (.keras) or weights (.weights.h5, with --phi and --num-classes)")
-    parser.add_argument("--format", required=True, choices=FORMATS, dest="export_format")
+    parser.add_argument("--format", required=True, choices=FORMATS, dest="export_format",
+                        help="saved_model: a TensorFlow SavedModel folder (free batch); tflite, onnx, openvino: one "
+                             "batch-1 file (OpenVINO: .xml with its .bin), NMS in the graph")
     parser.add_argument("--output",
                         help="file or folder to write; an existing folder receives the file inside it for the "
                              "file formats (default: beside the weights)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing --output that is not a previous export of this format "
                              "(without it such an output is refused and left untouched)")
-    parser.add_argument("--phi", type=int, help="φ, for weights files")
+    parser.add_argument("--phi", type=int, choices=range(8), metavar="{0..7}",
+                        help="φ, for weights files without training_info.json")
     parser.add_argument("--num-classes", type=int, help="number of classes, for weights files")
     parser.add_argument("--input-size", type=int, help="input side S, for weights files (default: φ's)")
     parser.add_argument("--score-threshold", type=float,
@@ -548,4 +555,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

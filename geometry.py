@@ -15,6 +15,10 @@ Example:
 """
 import numpy as np
 
+# Dataset units per network depth unit: the network predicts t_z in metres for data in mm
+# (docs/CONVENTIONS.md, camera_parameters). One home for every reader, command and export.
+DEFAULT_TRANSLATION_SCALE = 1000.0
+
 # Below this angle (radians) sin(x)/x is replaced by its Taylor series, whose truncation error
 # (x^6/5040) is far below float64 precision there and avoids 0/0.
 SMALL_ANGLE = 1e-4

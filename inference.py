@@ -35,18 +35,22 @@ import sys
 import time
 
 import cv2
+
+import cli
+import outputs
+
+cli.quiet_logs()
+
 import numpy as np
 from tqdm import tqdm
 
 import geometry
 import runtime
 import visualization
-from generators.common import (
-    DEFAULT_TRANSLATION_SCALE,
-    camera_parameters_vector,
-    linemod_name,
-    preprocess_image,
-)
+from geometry import DEFAULT_TRANSLATION_SCALE
+
+# Deferred: generators.common imports Keras (its PyDataset), which --help must not wait for.
+common = cli.lazy_import("generators.common")
 from generators.object_models import load_models_info
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -222,7 +226,7 @@ class ObjectCatalog:
         if symmetric is None:
             symmetric = [bool(e.get("symmetries_discrete") or e.get("symmetries_continuous")) for e in entries]
         return cls(
-            names if names is not None else [linemod_name(i) for i in object_ids],
+            names if names is not None else [common.linemod_name(i) for i in object_ids],
             object_ids,
             symmetric,
             [geometry.cuboid_corners(e) for e in entries],
@@ -367,8 +371,8 @@ def prepare_inputs(image_rgb, camera_matrix, input_size, translation_scale):
     Returns:
         tuple[np.ndarray, np.ndarray]: (1, S, S, 3) float32 and (1, 6) float32.
     """
-    image, image_scale = preprocess_image(image_rgb, input_size)
-    camera = camera_parameters_vector(camera_matrix, image_scale, translation_scale)
+    image, image_scale = common.preprocess_image(image_rgb, input_size)
+    camera = common.camera_parameters_vector(camera_matrix, image_scale, translation_scale)
     return image[None], camera[None]
 
 
@@ -565,6 +569,7 @@ def build_parser():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog="See the module docstring (python -c 'import inference; help(inference)').")
+    parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     parser.add_argument("--weights", required=True,
                         help=".keras, .weights.h5, SavedModel directory, .onnx or OpenVINO .xml")
     parser.add_argument("--input", required=True, help="image folder, image, video file or camera index")
@@ -572,11 +577,16 @@ def build_parser():
     camera.add_argument("--camera", help="intrinsics fx,fy,cx,cy of the (original) images")
     camera.add_argument("--camera-file", help="Linemod info.yml, BOP scene_camera.json or BOP camera.json")
     parser.add_argument("--models-info", help="models_info.yml/json: object ids, model boxes (default: training_info.json)")
-    parser.add_argument("--output", default="inference_output", help="output folder (default: %(default)s)")
+    parser.add_argument("--output", default="inference_output",
+                        help="output folder (default: %(default)s); an existing one that a previous run did not write "
+                             "is refused")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing --output folder whatever it holds")
     parser.add_argument("--score-threshold", type=float,
                         help="minimum detection score (default: the training run's, else 0.5; an exported "
                              "model's NMS keeps the threshold it was exported with, so this can only raise it)")
-    parser.add_argument("--phi", type=int, help="φ of a .weights.h5 file (default: training_info.json)")
+    parser.add_argument("--phi", type=int, choices=range(8), metavar="{0..7}",
+                        help="φ of a .weights.h5 file (default: training_info.json)")
     parser.add_argument("--num-classes", type=int, help="classes of a .weights.h5 file (default: training_info.json)")
     parser.add_argument("--input-size", type=int, help="input side of a .weights.h5 file (default: training_info.json)")
     parser.add_argument("--translation-scale", type=float,
@@ -590,6 +600,14 @@ def build_parser():
     return parser
 
 
+def is_previous_output(path):
+    """A folder this command wrote: its detections file, and nothing but annotated images and videos."""
+    if not os.path.isdir(path) or not os.path.isfile(os.path.join(path, JSONL_NAME)):
+        return False
+    allowed = (JSONL_NAME, *IMAGE_EXTENSIONS, ".mp4")
+    return all(name == ANNOTATED_DIR or name.lower().endswith(allowed) for name in os.listdir(path))
+
+
 def main(argv=None):
     """Command-line entry point.
 
@@ -601,9 +619,12 @@ def main(argv=None):
     """
     args = build_parser().parse_args(argv)
     try:
+        outputs.check_output(args.output, is_previous_output, args.overwrite)
         kind, source = resolve_source(args.input)
         cameras = camera_source_from_args(args)
         check_cameras(kind, source if kind == "images" else None, cameras)
+        if not os.path.exists(args.weights):
+            raise InferenceSetupError(f"--weights {args.weights}: no such file or folder")
         training_info = runtime.read_training_info(args.weights) if os.path.exists(args.weights) else None
         catalog = catalog_from_args(args, training_info)
     except (InferenceSetupError, FileNotFoundError, ValueError) as error:
@@ -617,30 +638,35 @@ def main(argv=None):
                                            score_threshold=threshold, openvino_precision=args.openvino_precision)
     except (runtime.ModelLoadError, FileNotFoundError) as error:
         raise SystemExit(f"inference.py: --weights: {error}") from error
-    os.makedirs(args.output, exist_ok=True)
-    sink, capture = None, None
-    if kind == "images":
-        frames, expected = image_frames(source), len(source)
-    else:
-        capture = open_capture(kind, source)
-        name = os.path.basename(source) if kind == "video" else f"camera{source}"
-        expected = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None if kind == "video" else args.max_frames
-        frames = capture_frames(capture, name, args.max_frames)
-        stem = os.path.splitext(name)[0]
-        sink = VideoSink(os.path.join(args.output, f"{stem}_annotated.mp4"), capture.get(cv2.CAP_PROP_FPS))
-    try:
-        summary = run(predictor, frames, cameras, catalog, args.output, float(translation_scale), threshold,
-                      sink=sink, expected=expected, progress=not args.no_progress)
-    except InferenceSetupError as error:
-        raise SystemExit(f"inference.py: {error}") from error
-    finally:
-        if sink is not None:
-            sink.close()
-        if capture is not None:
-            capture.release()
+    # Written beside the target and moved into place when complete: a failed run keeps the old output.
+    with outputs.atomic_output(args.output, is_previous_output, args.overwrite) as output_dir:
+        os.makedirs(output_dir)
+        sink, capture = None, None
+        if kind == "images":
+            frames, expected = image_frames(source), len(source)
+        else:
+            capture = open_capture(kind, source)
+            name = os.path.basename(source) if kind == "video" else f"camera{source}"
+            expected = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None if kind == "video" else args.max_frames
+            frames = capture_frames(capture, name, args.max_frames)
+            stem = os.path.splitext(name)[0]
+            sink = VideoSink(os.path.join(output_dir, f"{stem}_annotated.mp4"), capture.get(cv2.CAP_PROP_FPS))
+        try:
+            summary = run(predictor, frames, cameras, catalog, output_dir, float(translation_scale), threshold,
+                          sink=sink, expected=expected, progress=not args.no_progress)
+        except InferenceSetupError as error:
+            raise SystemExit(f"inference.py: {error}") from error
+        finally:
+            if sink is not None:
+                sink.close()
+            if capture is not None:
+                capture.release()
+    # The summary names the files where they are now, not where they were written.
+    summary = {**summary, **{key: os.path.join(args.output, os.path.relpath(summary[key], output_dir))
+                             for key in ("jsonl", "annotated")}}  # fmt: skip
     print_summary(summary, predictor.backend)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

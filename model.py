@@ -633,13 +633,21 @@ def load_weights_by_name(model, path, skip_mismatch=False):
 
     Raises:
         WeightsUnavailableError: the file does not exist or has an unknown suffix.
-        WeightsMismatchError: a layer does not fit, with ``skip_mismatch=False``.
+        WeightsMismatchError: a layer does not fit, with ``skip_mismatch=False``, or the file is
+            unreadable.
     """
-    import convert_weights
-
     path = pathlib.Path(path)
     if not path.is_file():
         raise WeightsUnavailableError(f"weights file not found: {path}")
+    try:
+        return _load_weights_file(model, path, skip_mismatch)
+    except OSError as error:  # h5py's message does not say which file
+        raise WeightsMismatchError(f"{path}: unreadable or truncated weights file ({error})") from error
+
+
+def _load_weights_file(model, path, skip_mismatch):
+    import convert_weights
+
     name = path.name
     if name.endswith(".h5") and convert_weights.is_original_weights_file(str(path)):
         try:

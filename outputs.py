@@ -32,7 +32,8 @@ def check_output(path, is_replaceable=_nothing_is_replaceable, overwrite=False, 
     Args:
         path (str): the file or folder the command will write.
         is_replaceable (callable): ``is_replaceable(path) -> bool``, True when the existing ``path``
-            is a previous output of the same kind, which a rerun may replace.
+            is a previous output of the same kind, which a rerun may replace. An empty folder is
+            always replaceable: it holds nothing to lose.
         overwrite (bool): the user's ``--overwrite``: replace whatever is there.
         option (str): the option's name, for the message.
 
@@ -43,7 +44,8 @@ def check_output(path, is_replaceable=_nothing_is_replaceable, overwrite=False, 
         OutputError: ``path`` exists and may not be replaced, or its folder cannot be written.
     """
     path = os.path.abspath(os.fspath(path))
-    if os.path.lexists(path) and not overwrite and not is_replaceable(path):
+    empty_folder = os.path.isdir(path) and not os.path.islink(path) and not os.listdir(path)
+    if os.path.lexists(path) and not (overwrite or empty_folder or is_replaceable(path)):
         kind = "folder" if os.path.isdir(path) else "file"
         raise OutputError(
             f"{option} {path}: an existing {kind} that this command did not write; it is left untouched. "
@@ -112,3 +114,48 @@ def _move_into_place(staging, parent):
         for entry in moved_aside:
             os.replace(os.path.join(backup, entry), os.path.join(parent, entry))
         raise
+
+
+def is_json_with_keys(keys):
+    """An ``is_replaceable`` test: a JSON object file holding every one of ``keys`` (ours, from an earlier run)."""
+    import json
+
+    def test(path):
+        try:
+            with open(path, encoding="utf-8") as file:
+                data = json.load(file)
+        except (OSError, ValueError):
+            return False
+        return isinstance(data, dict) and set(keys) <= set(data)
+
+    return test
+
+
+def is_matplotlib_png(path):
+    """An ``is_replaceable`` test: a PNG that matplotlib wrote (its ``Software`` text chunk says so)."""
+    try:
+        with open(path, "rb") as file:
+            head = file.read(512)
+    except OSError:
+        return False
+    return head.startswith(b"\x89PNG\r\n\x1a\n") and b"Matplotlib" in head
+
+
+def starts_with_line(first_line):
+    """An ``is_replaceable`` test: a text file whose first line is ``first_line`` (e.g. a CSV header)."""
+
+    def test(path):
+        try:
+            with open(path, encoding="utf-8") as file:
+                return file.readline().rstrip("\r\n") == first_line
+        except (OSError, UnicodeDecodeError):
+            return False
+
+    return test
+
+
+def write_text(path, text, is_replaceable=_nothing_is_replaceable, overwrite=False, option="--output"):
+    """Writes ``text`` to ``path`` atomically (see :func:`atomic_output`)."""
+    with atomic_output(path, is_replaceable, overwrite, option) as staged, open(staged, "w", encoding="utf-8") as file:
+        file.write(text)
+    return path

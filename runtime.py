@@ -367,6 +367,10 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
     if not os.path.isfile(path):
         raise FileNotFoundError(f"weights not found: {path}")
     if path.lower().endswith(".keras"):
+        import zipfile
+
+        if not zipfile.is_zipfile(path):
+            raise ModelLoadError(f"{path}: not a Keras archive (a .keras file is a zip; this one is truncated or corrupt)")
         try:
             loaded = keras.saving.load_model(path, safe_mode=True, compile=False)
         except (ValueError, OSError, TypeError) as error:
@@ -381,6 +385,7 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
     info = {} if original else (read_training_info(path) or {})
     if original:
         phi, num_classes = _original_file_settings(path, phi, num_classes)
+    _cross_check(info, phi=phi, num_classes=num_classes, input_size=input_size)
     phi = phi if phi is not None else info.get("phi")
     num_classes = num_classes if num_classes is not None else info.get("num_classes")
     if phi is None or num_classes is None:
@@ -401,6 +406,20 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
     except (model_lib.WeightsUnavailableError, ValueError, OSError) as error:
         raise ModelLoadError(f"cannot load {path} as φ={phi} with {num_classes} classes: {error}") from error
     return prediction_model
+
+
+_ASKED_BY = {"phi": "--phi", "num_classes": "--num-classes, or the dataset's object count", "input_size": "--input-size"}
+
+
+def _cross_check(info, **asked):
+    """A training_info.json that contradicts the command line (or the dataset) is an error naming both sides."""
+    for key, value in asked.items():
+        recorded = info.get(key)
+        if value is not None and recorded is not None and int(value) != int(recorded):
+            raise ModelLoadError(
+                f"{info['_path']} says {key} = {recorded}, but {value} was asked for ({_ASKED_BY[key]}); "
+                f"the weights beside it were trained with {key} = {recorded}"
+            )
 
 
 def _original_file_settings(path, phi, num_classes):

@@ -47,6 +47,7 @@ setup(
     py_modules=[
         "anchors",
         "benchmark",
+        "cli",
         "convert_weights",
         "debug",
         "evaluate",

@@ -35,11 +35,13 @@ import os
 import sys
 
 # 2 = no INFO/WARNING C++ logs; set before TensorFlow is imported.
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+import cli
+
+cli.quiet_logs()
 
 import numpy as np
 
-import training
+training = cli.lazy_import("training")
 
 # === The paper's recipe (Bukschat & Vetter 2020, Sec. 4.2) and the original train.py ===
 DEFAULT_PHI = 0
@@ -142,6 +144,7 @@ def build_parser():
         description="Train EfficientPose on a Linemod, Occlusion or BOP dataset.",
         epilog="Recipes: " + _recipe_help(),
     )
+    parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     add = parser.add_argument
     add("--recipe", choices=sorted(RECIPES), default="paper",
         help="named set of defaults (explicit options still win); 'cpu-demo' is the make-demo recipe "
@@ -733,8 +736,4 @@ def create_validation_dataset(args):
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except (training.TrainingDivergedError, training.SnapshotPathError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        sys.exit(1)
+    cli.run(main)

@@ -79,6 +79,7 @@ class BOPGenerator(Generator):
         models_dir = os.path.join(self.root, "models")
         info_path = os.path.join(models_dir, "models_info.json")
         models_info = load_models_info(info_path)
+        self._models_info_path, self._models_info_ids = info_path, set(models_info)
         known = sorted(models_info) if object_ids is None else sorted(int(i) for i in object_ids)
         missing = [i for i in known if i not in models_info]
         if missing:
@@ -111,7 +112,7 @@ class BOPGenerator(Generator):
         ) if os.path.isdir(self.root) else []
         raise FileNotFoundError(
             f"BOP split folder {' or '.join(candidates)} not found in {self.root}; "
-            f"existing folders: {existing} (pass split=... to choose one)"
+            f"existing folders: {existing} (choose one with --train-split / --test-split)"
         )
 
     def _read_scene(self, scene_dir):
@@ -154,6 +155,9 @@ class BOPGenerator(Generator):
             if not isinstance(entry, dict) or "obj_id" not in entry:
                 raise DatasetError(f"{gt_path}: image {image_id}, instance {instance}: missing field 'obj_id'")
             object_id = int(entry["obj_id"])
+            if object_id not in self._models_info_ids:
+                raise DatasetError(f"{gt_path}: image {image_id}, instance {instance}: obj_id {object_id} has no "
+                                   f"entry in {self._models_info_path}")  # fmt: skip
             if object_id not in self._object_id_to_label:
                 continue
             if visible is not None and instance < len(visible) and visible[instance] < self.min_visible_fraction:

@@ -32,12 +32,12 @@ from generators.object_models import (
     load_ply,
     sample_model_points,
 )
+from geometry import DEFAULT_TRANSLATION_SCALE
 
 # 6D augmentation ranges (Bukschat & Vetter 2020, Sec. 3.5): rotation in degrees, image scale.
 ROTATION_RANGE_DEGREES = (0.0, 360.0)
 SCALE_RANGE = (0.7, 1.3)
 # Dataset units per network depth unit: the network predicts metres, the datasets store mm.
-DEFAULT_TRANSLATION_SCALE = 1000.0
 # ImageNet statistics of RGB values in [0, 1]: the network normalises (x / 255 - mean) / std in-graph
 # (model._set_imagenet_normalization), as the original EfficientPose does in its generator.
 IMAGENET_MEAN_RGB = (0.485, 0.456, 0.406)

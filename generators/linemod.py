@@ -211,4 +211,9 @@ def available_object_ids(root):
     data = os.path.join(root, "data")
     if not os.path.isdir(data):
         return []
-    return sorted(int(name) for name in os.listdir(data) if name.isdigit() and os.path.isdir(os.path.join(data, name)))
+    # data/02 of a Linemod_preprocessed root is Occlusion-Linemod (all objects of its scene), not object 2.
+    occlusion = os.path.isdir(os.path.join(data, "02", "merged_masks"))
+    return sorted(
+        int(name) for name in os.listdir(data)
+        if name.isdigit() and os.path.isdir(os.path.join(data, name)) and not (occlusion and int(name) == 2)
+    )  # fmt: skip

@@ -4,7 +4,7 @@ import pathlib
 
 import pytest
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 LMO_SAMPLE = pathlib.Path(

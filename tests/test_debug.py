@@ -1,6 +1,7 @@
 """debug.py end to end on the real sample: files, sizes, and that the drawing lands on the objects."""
 import cv2
 import numpy as np
+import pytest
 
 import debug
 
@@ -28,3 +29,27 @@ def test_debug_overlay_sits_on_the_objects(lmo_sample, tmp_path):
     near_objects = cv2.dilate(union.astype(np.uint8), np.ones((81, 81), np.uint8)) > 0
     assert drawn.sum() > 1000
     assert drawn[near_objects].sum() / drawn.sum() > 0.95
+
+
+def test_debug_overwrite_and_a_failed_run_keep_or_replace_only_as_asked(lmo_sample, tmp_path, monkeypatch):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "thesis.tex").write_text("precious")
+    arguments = ["occlusion", str(lmo_sample / "linemod_preprocessed"), "--out", str(out), "--num-images", "1",
+                 "--split", "test", "--input-size", "128", "--no-augment"]  # fmt: skip
+    with pytest.raises(ValueError, match="mine.*--overwrite"):
+        debug.main(arguments)
+    assert [p.name for p in out.iterdir()] == ["thesis.tex"]
+    debug.main([*arguments, "--overwrite"])
+    assert sorted(p.name for p in out.iterdir()) == ["0000_network.png", "0000_raw.png"]
+    before = (out / "0000_raw.png").read_bytes()
+
+    def crash(path, image):
+        raise OSError(f"disk full writing {path}")
+
+    monkeypatch.setattr(debug, "write_rgb", crash)
+    with pytest.raises(OSError, match="disk full"):
+        debug.main(arguments)  # a previous debug output: replaceable, but this run fails midway
+    assert sorted(p.name for p in out.iterdir()) == ["0000_network.png", "0000_raw.png"]
+    assert (out / "0000_raw.png").read_bytes() == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]

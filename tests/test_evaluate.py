@@ -91,6 +91,27 @@ def test_accuracy_curve_plot_and_json_have_every_instance(tmp_path):
 def test_wrong_phi_or_class_count_fails_strictly_with_what_the_file_looks_like(checkpoint, tmp_path):
     """A φ=0, 2-class checkpoint asked for as φ=1, or with another class count, is never half-loaded."""
     root, weights = checkpoint
-    with pytest.raises(SystemExit, match=r"looks like φ=0") as raised:
+    with pytest.raises(SystemExit, match=r"training_info.json says phi = 0, but 1 was asked for"):
         evaluate.main(["--weights", str(weights), "--phi", "1", "--input-size", "128", "--no-progress", "occlusion", root])
+    # Without the training_info.json the strict loader itself refuses, listing what differs.
+    lone = tmp_path / "lone" / "last.weights.h5"
+    lone.parent.mkdir()
+    lone.write_bytes(weights.read_bytes())
+    with pytest.raises(SystemExit, match=r"looks like φ=0") as raised:
+        evaluate.main(["--weights", str(lone), "--phi", "1", "--input-size", "128", "--no-progress", "occlusion", root])
     assert "missing from the file" in str(raised.value) or "shapes differ" in str(raised.value)
+
+
+def test_output_of_another_program_is_refused_before_the_evaluation_and_replaced_with_overwrite(checkpoint, tmp_path,
+                                                                                                 capsys):  # fmt: skip
+    root, weights = checkpoint
+    output = tmp_path / "results.json"
+    output.write_text('{"my": "own results"}')
+    with pytest.raises(ValueError, match="results.json.*did not write"):
+        evaluate.main(["--weights", str(weights), "--output", str(output), "--no-progress", "occlusion", root])
+    assert "ADD(-S) [%]" not in capsys.readouterr().out  # refused before any image was evaluated
+    assert output.read_text() == '{"my": "own results"}'
+    evaluate.main(["--weights", str(weights), "--output", str(output), "--overwrite", "--no-progress", "occlusion", root])
+    assert "per_object" in json.loads(output.read_text())
+    # Its own previous output is replaced by a rerun without --overwrite.
+    evaluate.main(["--weights", str(weights), "--output", str(output), "--no-progress", "occlusion", root])

@@ -241,8 +241,8 @@ def test_prepare_inputs_is_the_training_preprocessing():
 
 
 @pytest.mark.parametrize("option, value, expected", [
-    ("--num-classes", "3", r"looks like φ=0 with 8 classes"),
-    ("--phi", "1", r"looks like φ=0"),
+    ("--num-classes", "3", r"training_info.json says num_classes = 8, but 3 was asked for"),
+    ("--phi", "1", r"training_info.json says phi = 0, but 1 was asked for"),
 ])  # fmt: skip
 def test_wrong_phi_or_class_count_is_refused_not_half_loaded(fresh_model, lmo_sample, tmp_path, option, value, expected):
     with pytest.raises(SystemExit, match=expected):
