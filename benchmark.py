@@ -139,6 +139,33 @@ def threshold_for_count(kept_scores, count):
     return float(0.5 * (scores[count - 1] + scores[count]))
 
 
+def nearest_count_threshold(kept_scores, count):
+    """A threshold for exactly ``count`` detections, or for the nearest count the scores allow.
+
+    A trained model's scores saturate at 1.0 on many anchors of a noise image, so several kept
+    detections can tie and no threshold separates them; then the nearest count that a threshold can
+    keep is used (the report shows the detections every row really had).
+
+    Args:
+        kept_scores (np.ndarray): scores NMS kept at threshold 0, best first (padding < 0).
+        count (int): the wanted k.
+
+    Returns:
+        tuple[float, int]: the threshold and the count it keeps.
+    """
+    try:
+        return threshold_for_count(kept_scores, count), count
+    except CalibrationError:
+        pass
+    scores = np.sort(np.asarray(kept_scores, np.float64)[np.asarray(kept_scores) >= 0])[::-1]
+    if len(scores) == 0:
+        raise CalibrationError("NMS kept no detection at threshold 0: nothing to time")
+    feasible = [k for k in range(1, len(scores)) if scores[k - 1] > scores[k]] + [len(scores)]
+    achieved = min(feasible, key=lambda k: (abs(k - count), -k))
+    threshold = 0.5 * (scores[achieved - 1] + scores[achieved]) if achieved < len(scores) else 0.5 * scores[-1]
+    return float(threshold), achieved
+
+
 def widest_gap_count(kept_scores, max_count):
     """The k <= ``max_count`` whose threshold has the widest margin to its neighbouring scores.
 
@@ -186,11 +213,16 @@ class CountControlledModel:
         self.kept_scores = outputs["scores"][0]
 
     def predictor_for(self, count):
-        """A fresh KerasPredictor that keeps ``count`` detections (the threshold is traced in)."""
-        runtime.set_score_threshold(self.model, threshold_for_count(self.kept_scores, count))
+        """A fresh KerasPredictor that keeps ``count`` detections, or the nearest count the scores
+        allow (:func:`nearest_count_threshold`); the threshold is traced in."""
+        threshold, achieved = nearest_count_threshold(self.kept_scores, count)
+        if achieved != count:
+            print(f"  note: the model's scores tie, so {achieved} detections are timed where {count} were asked for")
+        runtime.set_score_threshold(self.model, threshold)
         predictor = runtime.KerasPredictor(self.model, fold_batch_norm=False)
         # Trace now: every predictor shares self.model, whose threshold the next count changes.
         predictor.predict(*self._inputs)
+        predictor.expected_detections = achieved
         return predictor
 
     def export_for(self, count, backend, folder, threads=None, openvino_precision=runtime.OPENVINO_DEFAULT_PRECISION):
@@ -215,14 +247,18 @@ class CountControlledModel:
 
         import export
 
-        predictor = open_export(threshold_for_count(self.kept_scores, count), str(count))
-        if detections(predictor) == count:
+        threshold, achieved = nearest_count_threshold(self.kept_scores, count)
+        predictor = open_export(threshold, str(count))
+        predictor.expected_detections = achieved
+        if detections(predictor) == achieved:
             return predictor
         key = (backend, openvino_precision)
         if key not in self._backend_scores:
             self._backend_scores[key] = open_export(0.0, "all").predict(*self._inputs)["scores"][0]
-        predictor = open_export(threshold_for_count(self._backend_scores[key], count), f"{count}_own_scores")
-        if detections(predictor) != count:
+        threshold, achieved = nearest_count_threshold(self._backend_scores[key], count)
+        predictor = open_export(threshold, f"{count}_own_scores")
+        predictor.expected_detections = achieved
+        if detections(predictor) != achieved:
             raise CalibrationError(f"{backend}: no threshold keeps exactly {count} detections, even one chosen from its own scores")
         return predictor
 
@@ -414,9 +450,10 @@ def run_benchmark(args):
               flush=True)
         records = time_pipeline(predictors, image_rgb, LINEMOD_CAMERA, args.runs, args.warmup)
     for (model_name, backend, count), record in records.items():
-        if set(record["detections"]) != {count}:
+        expected = getattr(predictors[model_name, backend, count], "expected_detections", count)
+        if set(record["detections"]) != {expected}:
             raise CalibrationError(
-                f"{model_name} on {backend}: asked for {count} detections, runs returned {sorted(set(record['detections']))}"
+                f"{model_name} on {backend}: asked for {expected} detections, runs returned {sorted(set(record['detections']))}"
             )
         entry = {"model": model_name, "backend": backend, "objects": count,
                  "input_size": predictors[model_name, backend, count].input_size, **summarise_record(record),

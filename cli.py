@@ -29,7 +29,7 @@ DEBUG_HELP = "show tracebacks and TensorFlow's C++ logs (also EFFICIENTPOSE_DEBU
 PROJECT_MODULES = {
     "anchors", "augmentor", "benchmark", "convert_weights", "debug", "eval", "evaluate", "export", "generators",
     "geometry", "inference", "layers", "losses", "model", "outputs", "runtime", "synthesis", "synthesize", "train",
-    "training", "visualization", "cli",
+    "training", "visualization", "cli", "__main__",
 }  # fmt: skip
 USAGE_ERROR_CODE = 2  # argparse's
 

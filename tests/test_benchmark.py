@@ -45,3 +45,13 @@ def test_main_small_run_records_the_requested_detection_counts(tmp_path, capsys)
     assert ratios["pose_over_vanilla_single"] == pytest.approx(expected)
     printed = capsys.readouterr().out
     assert "CPU:" in printed and "Table 5" in printed and results["machine"]["cpu"] in printed
+
+
+def test_nearest_count_threshold_when_scores_tie():
+    # A trained model on noise: three detections saturate at 1.0, then 0.6 and 0.2.
+    kept = np.array([1.0, 1.0, 1.0, 0.6, 0.2, -1.0])
+    assert benchmark.nearest_count_threshold(kept, 4) == (pytest.approx(0.4), 4)
+    threshold, achieved = benchmark.nearest_count_threshold(kept, 1)  # 1 and 2 are not separable: 3 is nearest
+    assert achieved == 3 and int((kept >= threshold).sum()) == 3
+    threshold, achieved = benchmark.nearest_count_threshold(kept, 8)
+    assert achieved == 5 and int((kept >= threshold).sum()) == 5
