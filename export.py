@@ -549,6 +549,10 @@ def main(argv=None):
         except ExportError as error:
             print(f"export check FAILED: {error}", file=sys.stderr)
             return 1
+        if report["detections"] == 0:
+            print("export check could not compare: Keras and the export both find 0 detections on the check image "
+                  "at this score threshold; pass --verify-image with an object in view", file=sys.stderr)  # fmt: skip
+            return 0
         errors = ", ".join(f"{name} {value:.2g}" for name, value in report["max_relative_error"].items())
         print(f"export check passed: {report['detections']} kept detections match Keras; max relative error {errors}")
     return 0
