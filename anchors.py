@@ -3,6 +3,7 @@
 The column layout of the ``transformation`` target is shared with ``losses.py``; see
 docs/CONVENTIONS.md.
 """
+import numpy as np
 
 # Columns of the per-anchor ``transformation`` target (docs/CONVENTIONS.md).
 ROTATION_COLUMNS = slice(0, 3)
@@ -12,8 +13,6 @@ SYMMETRIC_COLUMN = 8
 CLASS_COLUMN = 9
 STATE_COLUMN = 10
 NUM_TRANSFORMATION_TARGET_COLUMNS = 11
-
-import numpy as np
 
 # Pyramid levels P3..P7 (EfficientDet, Tan et al. 2020, Sec. 3), 9 anchors per location
 # (RetinaNet, Lin et al. 2017, Sec. 4).

@@ -29,6 +29,7 @@ Example:
     python benchmark.py --threads 2 --backend keras onnx openvino --output benchmark_output
 """
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -375,10 +376,8 @@ def machine_description(threads):
     except ImportError:
         pass
     for module in ("onnxruntime", "openvino"):
-        try:
+        with contextlib.suppress(ImportError):
             description[module] = __import__(module).__version__
-        except ImportError:
-            pass
     return description
 
 

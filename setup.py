@@ -21,7 +21,7 @@ INSTALL_REQUIRES = [
 ]
 
 EXTRAS_REQUIRE = {
-    "dev": ["pytest>=8,<10", "ruff>=0.6"],
+    "dev": ["pytest>=8,<10", "ruff>=0.17,<0.18"],
     # Export converters and runtimes (export.py, inference.py on exported models); all from PyPI.
     "deploy": ["tf2onnx==1.17.0", "onnx==1.23.2", "onnxruntime==1.32.0", "openvino==2026.4.1"],
 }

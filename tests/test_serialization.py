@@ -83,7 +83,7 @@ def test_weights_h5_round_trip(trained):
 
 @pytest.mark.parametrize("suffix", ["keras", "weights.h5"])
 def test_transfer_between_class_counts(trained, suffix):
-    training_model, _, inputs, directory = trained
+    training_model, _, _, directory = trained
     other, _ = model.build_EfficientPose(0, 5, input_size=TINY)
     skipped = model.load_weights_by_name(other, directory / f"training.{suffix}", skip_mismatch=True)
     if suffix == "keras":

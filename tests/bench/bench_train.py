@@ -104,8 +104,9 @@ def main(argv=None):
     root = os.path.join(args.out, "dataset")
     if not os.path.isdir(os.path.join(root, "data")):
         # In a subprocess, so that rendering does not count in this process' peak RSS.
-        subprocess.run([sys.executable, "-c", "import sys, synthesize; synthesize.synthesize(sys.argv[1], "
-                        "layout='linemod', num_objects=1, num_images=24, seed=0, train_fraction=0.5)", root],
+        code = ("import sys, synthesize; synthesize.synthesize(sys.argv[1], "
+                "layout='linemod', num_objects=1, num_images=24, seed=0, train_fraction=0.5)")
+        subprocess.run([sys.executable, "-c", code, root],
                        check=True, cwd=REPO_ROOT)
     train_argv = ["--input-size", str(args.input_size), "--batch-size", str(args.batch_size), "--seed", "0",
                   "--workers", str(args.workers)]
