@@ -219,7 +219,7 @@ def test_synthetic_data_has_depth_in_bop_units(synthetic):
     depth = split.load_depth(key)
     image = split.images[key]
     # The nearest instance's centre depth lies within the objects' depth range (mm).
-    assert 0 < depth[depth > 0].min() and depth.max() < 700.0 + 240.0
+    assert depth[depth > 0].min() > 0 and depth.max() < 700.0 + 240.0
     assert depth.shape == (image.height, image.width)
 
 

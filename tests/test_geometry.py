@@ -50,7 +50,7 @@ def test_matrix_to_axis_angle_matches_cv2_rodrigues():
         recovered = matrix_to_axis_angle(matrix)
         cv2_vector = cv2.Rodrigues(matrix)[0].ravel()
         angle = np.linalg.norm(rvec)
-        if 1e-5 < np.sin(angle):
+        if np.sin(angle) > 1e-5:
             assert np.linalg.norm(recovered - cv2_vector) / angle < 1e-6, rvec
         # Where sin θ < 1e-5 OpenCV rounds tiny angles to 0 and may return −axis near π, so
         # compare the rotations it rebuilds instead, and the vector with the one we started from.

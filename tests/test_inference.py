@@ -69,7 +69,7 @@ def _read_records(output):
 
 
 def _check_record(record, image_shape):
-    assert RECORD_KEYS <= set(record)
+    assert set(record) >= RECORD_KEYS
     count = record["num_detections"]
     for key in ("boxes", "scores", "labels", "class_names", "object_ids", "rotation_matrices", "rotations",
                 "translations"):
