@@ -58,7 +58,8 @@ def build_parser():
                         help="replace an existing --output / --plot that this command did not write (otherwise "
                              "such a file is refused before the evaluation starts)")
     parser.add_argument("--weights", default=None,
-                        help="weights written by train.py (.weights.h5) or a saved model (.keras); "
+                        help="the model: train.py's .weights.h5, a .keras model, the original EfficientPose's .h5, "
+                             "or an export (SavedModel folder, .onnx, .xml, .tflite) with its training_info.json; "
                              "required unless --score-bop-results is given")
     parser.add_argument("--bop-results", metavar="OUT", default=None,
                         help="bop dataset: write the BOP19 results CSV here (a folder gets "
@@ -99,14 +100,12 @@ def _add_bop_scoring_options(subparsers):
 
 
 def _training_info(weights):
-    path = os.path.join(os.path.dirname(os.path.abspath(weights)), "training_info.json")
-    if not os.path.isfile(path):
-        return {}
-    with open(path, encoding="utf-8") as file:
-        try:
-            return json.load(file)
-        except json.JSONDecodeError as error:
-            raise SystemExit(f"{path}: not valid JSON ({error})") from error
+    import runtime
+
+    try:
+        return runtime.read_training_info(weights) or {}
+    except runtime.ModelLoadError as error:
+        raise SystemExit(str(error)) from error
 
 
 def resolve_settings(args):
@@ -125,14 +124,24 @@ def resolve_settings(args):
 
 
 def load_prediction_model(weights, phi, num_classes, input_size, score_threshold):
-    """The prediction model, loaded strictly through ``runtime.load_keras_model`` (the original's
-    ``.h5`` files are converted in memory); a file that does not fit stops with the list of what differs."""
+    """The model as a ``runtime.Predictor``: Keras weights (loaded strictly; the original's ``.h5``
+    converted in memory) or any export (SavedModel, ONNX, OpenVINO, TFLite) with the
+    ``training_info.json`` beside it. A model that does not fit the dataset stops with what differs."""
     import runtime
 
     try:
-        return runtime.load_keras_model(weights, phi, num_classes, input_size, score_threshold)
-    except (runtime.ModelLoadError, FileNotFoundError) as error:
+        predictor = runtime.load_predictor(weights, phi=phi, num_classes=num_classes, input_size=input_size,
+                                           score_threshold=score_threshold)  # fmt: skip
+    except (runtime.ModelLoadError, FileNotFoundError, ValueError) as error:
         raise SystemExit(f"--weights: {error}") from error
+    if predictor.input_size != input_size:
+        raise SystemExit(f"--weights {weights}: the model's input is {predictor.input_size}, the data is prepared "
+                         f"for {input_size} (--input-size or its training_info.json)")  # fmt: skip
+    recorded = _training_info(weights).get("num_classes")
+    if predictor.backend != "keras" and recorded is not None and int(recorded) != num_classes:
+        raise SystemExit(f"--weights {weights}: its training_info.json says {recorded} classes, the dataset has "
+                         f"{num_classes} objects")  # fmt: skip
+    return predictor
 
 
 # --------------------------------------------------------------------------- tables

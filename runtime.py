@@ -183,6 +183,30 @@ class KerasPredictor(Predictor):
         return {name: value.numpy() for name, value in outputs.items()}
 
 
+class LiveKerasPredictor(Predictor):
+    """A Keras prediction model that is still training, run with ``predict_on_batch``.
+
+    Used by the training callback (through :func:`as_predictor`): ``predict_on_batch`` reads the
+    live weights, and under ``MultiWorkerMirroredStrategy`` it takes part in the collectives every
+    worker must join, which a plain ``tf.function`` would not.
+    """
+
+    backend = "keras"
+
+    def __init__(self, model, path="<in memory>"):
+        super().__init__(path, int(model.inputs[0].shape[1]))
+        self.model = model
+
+    def _run(self, image, camera_parameters):
+        outputs = self.model.predict_on_batch([image, camera_parameters])
+        return outputs if isinstance(outputs, dict) else dict(zip(OUTPUT_NAMES, outputs))
+
+
+def as_predictor(model):
+    """``model`` itself when it is a :class:`Predictor`, else a :class:`LiveKerasPredictor` of it."""
+    return model if isinstance(model, Predictor) else LiveKerasPredictor(model)
+
+
 def call_prediction_model(model, image, camera_parameters):
     """Calls a Keras prediction model and names its outputs, whatever structure it returns.
 

@@ -381,11 +381,12 @@ def ground_truth_record(reader, index):
     return record
 
 
-def predict_image(prediction_model, image, camera_matrix, input_size, translation_scale=None):
-    """Runs the prediction model on one RGB image with the training preprocessing.
+def predict_image(predictor, image, camera_matrix, input_size, translation_scale=None):
+    """Runs a model on one RGB image with the training preprocessing.
 
     Args:
-        prediction_model (keras.Model): inputs ``image``, ``camera_parameters``.
+        predictor (runtime.Predictor | keras.Model): any runtime's predictor (Keras, SavedModel,
+            ONNX, OpenVINO, TFLite), or a Keras prediction model (wrapped by ``runtime.as_predictor``).
         image (np.ndarray): (H, W, 3) uint8 RGB.
         camera_matrix (np.ndarray): (3, 3) of the original image.
         input_size (int): network input side S.
@@ -395,6 +396,7 @@ def predict_image(prediction_model, image, camera_matrix, input_size, translatio
     Returns:
         dict: ``boxes, scores, labels, rotations, translations`` of this image (padding kept).
     """
+    import runtime
     from generators.common import camera_parameters_vector, preprocess_image
 
     network_image, image_scale = preprocess_image(image, input_size)
@@ -402,13 +404,8 @@ def predict_image(prediction_model, image, camera_matrix, input_size, translatio
         camera = camera_parameters_vector(camera_matrix, image_scale)
     else:
         camera = camera_parameters_vector(camera_matrix, image_scale, translation_scale=translation_scale)
-    # predict_on_batch traces the model once and reuses the graph; eager calls would be slow.
-    outputs = prediction_model.predict_on_batch([network_image[None], camera[None]])
-    if isinstance(outputs, dict):
-        names = ("boxes", "scores", "labels", "rotations", "translations")
-        outputs = [outputs[name] for name in names]
-    boxes, scores, labels, rotations, translations = (np.asarray(output)[0] for output in outputs[:5])
-    return {"boxes": boxes, "scores": scores, "labels": labels, "rotations": rotations, "translations": translations}
+    outputs = runtime.as_predictor(predictor).predict(network_image[None], camera[None])
+    return {name: np.asarray(outputs[name])[0] for name in ("boxes", "scores", "labels", "rotations", "translations")}
 
 
 def predict_reader(prediction_model, reader, input_size, translation_scale=None, progress=True, on_image=None):

@@ -115,3 +115,97 @@ def test_output_of_another_program_is_refused_before_the_evaluation_and_replaced
     assert "per_object" in json.loads(output.read_text())
     # Its own previous output is replaced by a rerun without --overwrite.
     evaluate.main(["--weights", str(weights), "--output", str(output), "--no-progress", "occlusion", root])
+
+
+@pytest.fixture(scope="module")
+def calibrated(checkpoint, tmp_path_factory):
+    """A fresh φ=0 model for the checkpoint's 2 objects, batch norm calibrated on a test image so that
+    its scores differ between anchors (a 1-step model scores every anchor alike), saved as train.py would."""
+    import benchmark
+    import inference
+    import model as model_lib
+    from generators.occlusion import OcclusionGenerator
+
+    root, checkpoint_weights = checkpoint
+    reader = OcclusionGenerator(root, train=False, input_size=128)
+    training_model, _ = model_lib.build_EfficientPose(0, 2, input_size=128, score_threshold=0.0)
+    image, camera = inference.prepare_inputs(reader.load_image(0), reader.load_camera_matrix(0), 128, 1000.0)
+    benchmark.calibrate_batch_norm(training_model, image, camera)
+    # Random heads saturate the sigmoid on these flat synthetic images (every score 1.0): shrink the
+    # class head's logits so that scores spread and a stable threshold exists.
+    head = training_model.get_layer("class_net_predict")
+    depthwise, pointwise, bias = head.get_weights()
+    head.set_weights([depthwise, pointwise * 0.02, bias * 0.0])
+    folder = tmp_path_factory.mktemp("calibrated")
+    training_model.save_weights(folder / "model.weights.h5")
+    (folder / "training_info.json").write_text((checkpoint_weights.parent / "training_info.json").read_text())
+    return root, folder / "model.weights.h5"
+
+
+@pytest.fixture(scope="module")
+def stable_threshold(calibrated):
+    """A score threshold in the widest gap of the Keras model's best scores on the test images, so
+    that float noise between runtimes cannot change which detections pass (as the export tests do)."""
+    import benchmark
+    import runtime
+    from generators.occlusion import OcclusionGenerator
+
+    root, weights = calibrated
+    reader = OcclusionGenerator(root, train=False, input_size=128)
+    predictor = runtime.load_predictor(str(weights), score_threshold=0.0)
+    predictions, _ = evaluator.predict_reader(predictor, reader, 128, reader.translation_scale, progress=False)
+    scores = np.sort(np.concatenate([p["scores"][p["scores"] >= 0] for p in predictions]))[::-1]
+    count, gap = benchmark.widest_gap_count(scores, 40)
+    assert gap > 1e-4
+    return benchmark.threshold_for_count(scores, count)
+
+
+@pytest.fixture(scope="module")
+def exports(calibrated, stable_threshold, tmp_path_factory):
+    """The model exported with that threshold baked in."""
+    import export
+
+    _, weights = calibrated
+    folder = tmp_path_factory.mktemp("exports")
+    made = {}
+    for export_format, name in (("saved_model", "saved_model"), ("onnx", "model.onnx")):
+        made[export_format] = str(folder / export_format / name)
+        assert export.main(["--weights", str(weights), "--format", export_format, "--output", made[export_format],
+                            "--score-threshold", str(stable_threshold), "--no-verify"]) == 0  # fmt: skip
+    return made
+
+
+def _evaluate(weights, root, threshold, *extra):
+    return evaluate.main(["--weights", str(weights), "--no-progress", "--score-threshold", str(threshold), *extra,
+                          "occlusion", root])  # fmt: skip
+
+
+def _assert_same_results(reference, candidate):
+    assert reference["per_object"].keys() == candidate["per_object"].keys()
+    for label, summary in reference["per_object"].items():
+        other = candidate["per_object"][label]
+        assert other["num_detected"] == summary["num_detected"]
+        np.testing.assert_allclose(other["ADD(-S)"], summary["ADD(-S)"], atol=0.005)
+        np.testing.assert_allclose(other["AP"], summary["AP"], atol=1e-4)
+        for kind in ("add", "adds", "mixed"):
+            expected = np.asarray(reference["distances"][label][kind])
+            actual = np.asarray(candidate["distances"][label][kind])
+            np.testing.assert_array_equal(np.isinf(actual), np.isinf(expected))
+            finite = np.isfinite(expected)
+            np.testing.assert_allclose(actual[finite], expected[finite], rtol=1e-4, atol=1e-3)
+
+
+def test_evaluate_scores_exports_like_the_keras_weights(calibrated, exports, stable_threshold, capsys):
+    """One evaluator over every runtime: a SavedModel and an ONNX export score what the Keras weights do."""
+    root, weights = calibrated
+    reference = _evaluate(weights, root, stable_threshold)
+    assert any(summary["num_detected"] for summary in reference["per_object"].values())
+    for path in exports.values():
+        _assert_same_results(reference, _evaluate(path, root, stable_threshold))
+    assert "ADD(-S) [%]" in capsys.readouterr().out
+
+
+def test_evaluate_refuses_an_export_for_another_input_size(calibrated, exports, stable_threshold):
+    root, _ = calibrated
+    with pytest.raises(SystemExit, match="input is 128"):
+        _evaluate(exports["onnx"], root, stable_threshold, "--input-size", "256")
