@@ -69,8 +69,11 @@ Command line::
 """
 
 import argparse
+import os
 import sys
 
+import cli
+import outputs
 from generators.object_models import ModelFileError
 
 # Re-exported: tests, benchmarks and eval/bop_results.py (VSD) import these from ``synthesize``.
@@ -131,7 +134,11 @@ def _color_argument(text):
 
 
 def _add_dataset_options(parser):
-    parser.add_argument("--out", required=True, help="output dataset root (created)")
+    parser.add_argument("--out", required=True,
+                        help="output dataset root; an existing folder that is not a dataset this command wrote is "
+                             "refused")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out folder whatever it holds")
+    parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     parser.add_argument(
         "--layout", choices=LAYOUTS, default=None,
         help="on-disk layout (default: bop with --models, linemod without)",
@@ -259,13 +266,35 @@ def main(argv=None):
     """
     args = parse_args(argv)
     try:
-        summary = synthesize(args.out, progress=not args.quiet, **_synthesize_options(args))
+        outputs.check_output(args.out, is_previous_dataset, args.overwrite, option="--out")
+        # Rendered beside the target and moved into place when complete: a failed run keeps the old data.
+        with outputs.atomic_output(args.out, is_previous_dataset, args.overwrite, option="--out") as staged:
+            summary = synthesize(staged, progress=not args.quiet, **_synthesize_options(args))
     except (ModelFileError, ValueError, FileNotFoundError, RuntimeError) as error:
         print(f"synthesize.py: error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
+    summary = _moved(summary, staged, os.path.abspath(args.out))
     if not args.quiet:
         _print_summary(summary)
     return summary
+
+
+def is_previous_dataset(path):
+    """A dataset this command wrote: a ``models/`` folder with Linemod's ``data/`` or BOP's ``camera.json``."""
+    return os.path.isdir(os.path.join(path, "models")) and (
+        os.path.isdir(os.path.join(path, "data")) or os.path.isfile(os.path.join(path, "camera.json"))
+    )
+
+
+def _moved(value, staged, final):
+    """``value`` (the summary) with every path under the staging folder pointing at the final one."""
+    if isinstance(value, dict):
+        return {key: _moved(item, staged, final) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_moved(item, staged, final) for item in value]
+    if isinstance(value, str) and value.startswith(staged):
+        return final + value[len(staged):]
+    return value
 
 
 def _synthesize_options(args):
@@ -308,4 +337,4 @@ def _print_summary(summary):
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -100,3 +100,15 @@ def test_debug_flag_shows_the_traceback(files):
                              "occlusion", str(files["dataset"])], cwd=REPO_ROOT, capture_output=True, text=True,
                             timeout=300, check=False)  # fmt: skip
     assert result.returncode == 1 and "Traceback" in result.stderr
+
+
+def test_synthesize_refuses_an_unrelated_folder_and_replaces_its_own(files, tmp_path):
+    _fails_cleanly(["synthesize.py", "--out", str(files["precious"]), "--num-images", "2"], str(files["precious"]))
+    _untouched(files)
+    out = tmp_path / "dataset"
+    for _ in range(2):  # the second run replaces the dataset the first one wrote
+        result = subprocess.run([sys.executable, "synthesize.py", "--out", str(out), "--num-images", "2", "--quiet",
+                                 "--width", "160", "--height", "120"], cwd=REPO_ROOT, capture_output=True, text=True,
+                                timeout=300, check=False)  # fmt: skip
+        assert result.returncode == 0, result.stderr
+    assert (out / "models").is_dir() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
