@@ -67,6 +67,7 @@ CASES = {
         (["--weights", "{keras}", "--format", "onnx", "--verify-image", "{root}/absent.png"], "--verify-image"),
         (["--weights", "{keras}", "--format", "onnx", "--output", "{root}/model.onnx"], "truncated.keras"),
         (["--weights", "{keras}", "--format", "pdf"], "--format"),
+        (["--weights", "{keras}", "--format", "onnx", "--output", "{text}/model.onnx"], "is a file, not a folder"),
     ],
     "debug": [
         (["--out", "{precious}", "occlusion", "{dataset}"], "--out {precious}"),
@@ -77,6 +78,12 @@ CASES = {
         (["--output", "{precious}"], "--output {precious}"),
         (["--objects", "0", "--output", "{root}/b1"], "--objects"),
         (["--weights", "{text}", "--output", "{root}/b2"], "notes.weights.h5"),
+    ],
+    "synthesize": [
+        (["--out", "{precious}", "--num-images", "2"], "{precious}"),
+        (["--out", "{root}/s1", "--models", "{root}/absent_models"], "{root}/absent_models"),
+        (["--out", "{root}/s2", "--camera", "1,2,3"], "--camera"),
+        (["--out", "{text}/s3", "--num-images", "2"], "is a file, not a folder"),
     ],
     "convert_weights": [
         (["{text}", "--phi", "0", "--num-classes", "1", "--output", "{root}/c.weights.h5"], "notes.weights.h5: not an HDF5"),
@@ -93,6 +100,19 @@ def test_bad_input_fails_with_one_clear_line(files, command, index):
     names = {key: str(value) for key, value in files.items()}
     _fails_cleanly([f"{command}.py", *[argument.format(**names) for argument in arguments]], expected.format(**names))
     _untouched(files)
+
+
+def test_inference_names_a_video_it_cannot_open(files, tmp_path):
+    """The video-opening error, with a model that loads (a fresh one, saved as .keras)."""
+    import model as model_lib
+
+    _, prediction_model = model_lib.build_EfficientPose(0, 2, input_size=128)
+    weights = tmp_path / "fresh.keras"
+    prediction_model.save(weights)
+    _fails_cleanly(["inference.py", "--weights", str(weights), "--input", str(files["video"]), "--camera",
+                    "572.4,573.6,325.3,242.0", "--models-info", str(files["dataset"] / "models" / "models_info.yml"),
+                    "--output", str(tmp_path / "out")], "clip.mp4: cannot open video")  # fmt: skip
+    assert not (tmp_path / "out").exists()
 
 
 def test_debug_flag_shows_the_traceback(files):
