@@ -13,6 +13,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 import evaluate
+import runtime
 import synthesize
 from eval import bop_results
 from generators.object_models import model_diameter, write_ply
@@ -356,12 +357,15 @@ def test_command_line_errors_are_one_line_exits(tmp_path, box_split):
 # --- a model's results file (evaluate.py --weights ... --bop-results) -------------------------
 
 
-class _GroundTruthModel:
-    """Stands in for the prediction model: returns each image's ground truth as its detections."""
+class _GroundTruthModel(runtime.Predictor):
+    """Stands in for the model (a runtime.Predictor): returns each image's ground truth as its detections."""
+
+    backend = "keras"
 
     def __init__(self, reader, input_size, padding=3):
         from generators.common import preprocess_image
 
+        super().__init__("<ground truth>", input_size)
         self.answers = {}
         for index in range(reader.size()):
             network_image, _ = preprocess_image(reader.load_image(index), input_size)
@@ -374,8 +378,9 @@ class _GroundTruthModel:
                 pad(np.asarray(truth["labels"]), -1), pad(rotations, 0.0), pad(np.asarray(truth["translations"]), 0.0),
             ]  # fmt: skip
 
-    def predict_on_batch(self, inputs):
-        return self.answers[np.asarray(inputs[0][0]).tobytes()]
+    def _run(self, image, camera_parameters):
+        answer = self.answers[np.asarray(image[0]).tobytes()]
+        return dict(zip(("boxes", "scores", "labels", "rotations", "translations"), answer))
 
 
 def test_bop_results_of_a_perfect_model_round_trip_to_ar_one(synthetic, tmp_path, monkeypatch):
