@@ -178,7 +178,13 @@ def test_readme_conversion_command_then_strict_loading(fixture, tmp_path):
     images = np.stack([preprocess_image(image, 512)[0] for image in fixture["inputs"]["raw_image"]])
     detections = prediction_model.predict_on_batch({"image": images, "camera_parameters": fixture["inputs"]["camera_parameters"]})
     _check_detections(fixture, detections)
-    # Strict: the same file as another class count or φ fails, naming what the file looks like.
+    # Another class count or φ than its training_info.json says fails, naming both sides; without the
+    # training_info.json the strict loader itself says what the file looks like.
+    with pytest.raises(runtime.ModelLoadError, match="says num_classes = 1, but 3 was asked for"):
+        runtime.load_keras_model(str(output), phi=0, num_classes=3)
+    with pytest.raises(runtime.ModelLoadError, match="says phi = 0, but 1 was asked for"):
+        runtime.load_keras_model(str(output), phi=1, num_classes=1)
+    (output.parent / "training_info.json").unlink()
     with pytest.raises(runtime.ModelLoadError, match="looks like φ=0 with 1 classes"):
         runtime.load_keras_model(str(output), phi=0, num_classes=3)
     with pytest.raises(runtime.ModelLoadError, match="looks like φ=0"):
