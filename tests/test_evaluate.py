@@ -162,17 +162,22 @@ def stable_threshold(calibrated):
 
 @pytest.fixture(scope="module")
 def exports(calibrated, stable_threshold, tmp_path_factory):
-    """The model exported with that threshold baked in."""
+    """``exports(format)``: the model exported with that threshold baked in (made once per format)."""
     import export
 
     _, weights = calibrated
     folder = tmp_path_factory.mktemp("exports")
     made = {}
-    for export_format, name in (("saved_model", "saved_model"), ("onnx", "model.onnx")):
-        made[export_format] = str(folder / export_format / name)
-        assert export.main(["--weights", str(weights), "--format", export_format, "--output", made[export_format],
-                            "--score-threshold", str(stable_threshold), "--no-verify"]) == 0  # fmt: skip
-    return made
+
+    def get(export_format):
+        if export_format not in made:
+            path = str(folder / export_format / f"model{export.DEFAULT_EXTENSIONS[export_format]}")
+            assert export.main(["--weights", str(weights), "--format", export_format, "--output", path,
+                                "--score-threshold", str(stable_threshold), "--no-verify"]) == 0  # fmt: skip
+            made[export_format] = path
+        return made[export_format]
+
+    return get
 
 
 def _evaluate(weights, root, threshold, *extra):
@@ -195,17 +200,22 @@ def _assert_same_results(reference, candidate):
             np.testing.assert_allclose(actual[finite], expected[finite], rtol=1e-4, atol=1e-3)
 
 
-def test_evaluate_scores_exports_like_the_keras_weights(calibrated, exports, stable_threshold, capsys):
-    """One evaluator over every runtime: a SavedModel and an ONNX export score what the Keras weights do."""
+@pytest.mark.parametrize("export_format", [
+    "saved_model",
+    pytest.param("onnx", marks=pytest.mark.large),
+    pytest.param("openvino", marks=pytest.mark.large),
+    pytest.param("tflite", marks=pytest.mark.large),
+])  # fmt: skip
+def test_evaluate_scores_exports_like_the_keras_weights(calibrated, exports, stable_threshold, export_format, capsys):
+    """One evaluator over every runtime: each export scores what the Keras weights do."""
     root, weights = calibrated
     reference = _evaluate(weights, root, stable_threshold)
     assert any(summary["num_detected"] for summary in reference["per_object"].values())
-    for path in exports.values():
-        _assert_same_results(reference, _evaluate(path, root, stable_threshold))
+    _assert_same_results(reference, _evaluate(exports(export_format), root, stable_threshold))
     assert "ADD(-S) [%]" in capsys.readouterr().out
 
 
 def test_evaluate_refuses_an_export_for_another_input_size(calibrated, exports, stable_threshold):
     root, _ = calibrated
     with pytest.raises(SystemExit, match="input is 128"):
-        _evaluate(exports["onnx"], root, stable_threshold, "--input-size", "256")
+        _evaluate(exports("saved_model"), root, stable_threshold, "--input-size", "256")
