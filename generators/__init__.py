@@ -10,6 +10,7 @@ Example:
     >>> parser.parse_args(["linemod", "data/Linemod_preprocessed", "--object-id", "8"]).object_id
     8
 """
+import argparse
 
 DATASET_TYPES = ("linemod", "occlusion", "bop")
 # Command-line options passed on to keras.utils.PyDataset when a command defines them.
@@ -43,11 +44,22 @@ def add_dataset_subparsers(parser):
     bop.add_argument("--train-split", default=None,
                      help="training split folder (default: the first of train, train_pbr, train_real, train_synt)")
     bop.add_argument("--test-split", default="test", help="test split folder (default: test)")
+    bop.add_argument("--object-ids", type=_object_ids, default=None,
+                     help="comma-separated BOP object ids to train or evaluate, in class order (default: every "
+                          "object of models_info.json); instances of other objects are not read")
     bop.add_argument("--min-visible-fraction", type=float, default=None,
                      help="training split: skip instances with visib_fract (scene_gt_info.json) below this "
                           "(default: 0.1, BOP's rule that only instances at least 10%% visible are targets; the "
                           "test split keeps all, its BOP19 targets decide what counts)")
     return subparsers
+
+
+def _object_ids(text):
+    """``--object-ids 1,5,6`` -> [1, 5, 6]."""
+    try:
+        return [int(value) for value in text.split(",") if value.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
 def create_generator(args, train=True, **kwargs):
@@ -82,5 +94,7 @@ def create_generator(args, train=True, **kwargs):
         split = getattr(args, "train_split", None) if train else getattr(args, "test_split", "test")
         if train:  # the test split keeps every instance: its BOP19 targets decide what counts
             kwargs.setdefault("min_visible_fraction", getattr(args, "min_visible_fraction", None))
+        if getattr(args, "object_ids", None):
+            kwargs.setdefault("object_ids", args.object_ids)
         return BOPGenerator(args.bop_path, train=train, split=split, **kwargs)
     raise ValueError(f"unknown dataset type {args.dataset_type!r}; expected one of {DATASET_TYPES}")

@@ -51,3 +51,17 @@ def test_command_line_option_reaches_the_training_reader_only(dataset):
     assert _instances(generators.create_generator(args, train=False, input_size=64)) == [2, 2]
     with pytest.raises(ValueError, match="min_visible_fraction"):
         BOPGenerator(str(root), train=True, split="train", input_size=64, min_visible_fraction=1.5)
+
+
+def test_object_ids_option_selects_the_objects(lmo_sample):
+    import argparse
+
+    import generators
+
+    parser = argparse.ArgumentParser()
+    generators.add_dataset_subparsers(parser)
+    args = parser.parse_args(["bop", str(lmo_sample / "bop"), "--object-ids", "5,1", "--test-split", "test"])
+    reader = generators.create_generator(args, train=False, input_size=128)
+    assert reader.object_ids == [1, 5] and reader.num_classes() == 2
+    with pytest.raises(SystemExit):
+        parser.parse_args(["bop", str(lmo_sample / "bop"), "--object-ids", "one"])
