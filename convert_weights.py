@@ -119,15 +119,20 @@ class OriginalWeights:
         pointwise = weights[1][1]
         return pointwise.shape[-1] // NUM_ANCHORS, pointwise.shape[-2]
 
+    def phis(self):
+        """The φ values whose BiFPN width matches the file's (φ 6 and 7 share theirs)."""
+        import model as model_lib
+
+        _, width = self.class_count_and_width()
+        return [phi for phi, parameters in model_lib.PHI_PARAMETERS.items() if parameters.bifpn_width == width]
+
     def has_pose_heads(self):
         return "rotation_net_init_predict" in self.layers
 
     def describe(self):
         """'φ=0, 1 class, with pose heads', from the shapes."""
-        import model as model_lib
-
-        num_classes, width = self.class_count_and_width()
-        phis = [phi for phi, parameters in model_lib.PHI_PARAMETERS.items() if parameters.bifpn_width == width]
+        num_classes, _ = self.class_count_and_width()
+        phis = self.phis()
         phi_text = f"φ={phis[0]}" if len(phis) == 1 else ("φ=" + " or ".join(map(str, phis)) if phis else "an unknown φ")
         heads = "with pose heads" if self.has_pose_heads() else "without pose heads (EfficientDet)"
         return f"{phi_text}, {num_classes} class{'es' if num_classes != 1 else ''}, {heads}"

@@ -487,10 +487,8 @@ def _write_converted_info(weights, output, prediction_model):
     if not convert_weights.is_original_weights_file(weights):
         return None
     original = convert_weights.read_original_weights(weights)
-    num_classes, width = original.class_count_and_width()
-    import model as model_lib
-
-    phi = next(phi for phi, parameters in model_lib.PHI_PARAMETERS.items() if parameters.bifpn_width == width)
+    num_classes, _ = original.class_count_and_width()
+    phi = original.phis()[0]
     info = convert_weights.converted_training_info(phi, num_classes, int(prediction_model.inputs[0].shape[1]),
                                                    source=os.path.abspath(weights))  # fmt: skip
     info["score_threshold"] = runtime.get_score_threshold(prediction_model)

@@ -454,10 +454,8 @@ def _original_file_settings(path, phi, num_classes):
         original = convert_weights.read_original_weights(path)
     except convert_weights.WeightsFormatError as error:
         raise ModelLoadError(str(error)) from error
-    file_classes, width = original.class_count_and_width()
-    import model as model_lib
-
-    phis = [candidate for candidate, parameters in model_lib.PHI_PARAMETERS.items() if parameters.bifpn_width == width]
+    file_classes, _ = original.class_count_and_width()
+    phis = original.phis()
     phi = phi if phi is not None else (phis[0] if phis else None)
     num_classes = num_classes if num_classes is not None else file_classes
     print(f"{path}: the original EfficientPose's weights ({original.describe()}); converting them in memory "
