@@ -13,9 +13,13 @@ Formats (``--format``):
   in-graph Normalization layer into required graph inputs (seen with TF 2.21 + tf2onnx 1.17).
 - ``openvino``: OpenVINO IR (``.xml`` + ``.bin``, batch 1), converted from the SavedModel.
 
+``--precision f32|bf16|int8`` (quantization.FORMAT_PRECISIONS): bf16 and int8 are OpenVINO's. int8
+is quantised by NNCF on ``--calibration-size`` images of the dataset subcommand's training split.
+
 After exporting, the file is loaded back through ``runtime.load_predictor`` and compared with the
 Keras model on the same inputs (``--no-verify`` skips it): the same kept detections (labels and
-count), and boxes, scores, rotations and translations within ``PARITY_RTOL`` relative error.
+count), and boxes, scores, rotations and translations within ``PARITY_RTOL`` relative error. At
+bf16 and int8 the detections must agree (quantization.detection_drift) and the drift is reported.
 
 Example:
     python export.py --weights snapshots/phi_0_occlusion_best.keras --format onnx --output model.onnx
@@ -33,6 +37,7 @@ cli.quiet_logs()
 import numpy as np
 
 import outputs
+import quantization
 import runtime
 
 FORMATS = ("saved_model", "tflite", "onnx", "openvino")
@@ -184,7 +189,7 @@ def export_tflite(prediction_model, output, saved_model=None):
     return output
 
 
-def export_openvino(prediction_model, output, saved_model=None):
+def export_openvino(prediction_model, output, saved_model=None, precision="f32", calibration=None):
     """Writes an OpenVINO IR (``output`` .xml plus its .bin, batch 1), converted from a SavedModel.
 
     OpenVINO reads the SavedModel's functional While loop (the padded NMS) directly; from the
@@ -195,6 +200,9 @@ def export_openvino(prediction_model, output, saved_model=None):
         prediction_model (keras.Model): the Keras prediction model.
         output (str): the ``.xml`` file.
         saved_model (str | None): a batch-1 SavedModel of the same model to convert.
+        precision (str): ``f32``; ``bf16`` (recorded as the IR's inference precision); ``int8``
+            (quantised with NNCF, ``quantization.quantize_openvino``).
+        calibration (Sequence[dict] | None): int8 calibration inputs (``quantization.calibration_inputs``).
 
     Returns:
         str: ``output``.
@@ -203,6 +211,10 @@ def export_openvino(prediction_model, output, saved_model=None):
     with _batch_one_saved_model(prediction_model, saved_model) as source:
         converted = openvino.convert_model(source)
         _make_top_k_unstable(converted)
+        if precision == "int8":
+            converted = quantization.quantize_openvino(converted, calibration)
+        else:
+            quantization.set_inference_precision(converted, precision)
         # Weights stay f32: compressing them to f16 would cost the 1e-3 parity with Keras.
         openvino.save_model(converted, output, compress_to_fp16=False)
     return output
@@ -294,8 +306,9 @@ def resolve_output(output, export_format, weights=None):
     """The file or folder to write: ``output``, or a file inside it when it is an existing folder.
 
     ``--output DIR`` works for every format: a file format writes ``DIR/<weights stem><ext>`` (or
-    ``DIR/model<ext>``) when ``DIR`` is an existing folder that is not a SavedModel, or ends with a
-    path separator.
+    ``DIR/model<ext>``) when ``DIR`` is an existing folder that is not a SavedModel, ends with a
+    path separator, or lacks the format's extension (OpenVINO itself refuses an ``.xml`` path
+    without it, with "Path for xml file doesn't contains file name with 'xml' extension").
 
     Args:
         output (str): the ``--output`` argument.
@@ -307,13 +320,15 @@ def resolve_output(output, export_format, weights=None):
     """
     output = os.fspath(output)
     into_folder = output.endswith(os.sep) or (os.path.isdir(output) and not is_previous_export(output, "saved_model"))
+    into_folder |= not os.path.isfile(output) and not output.lower().endswith(DEFAULT_EXTENSIONS[export_format])
     if export_format == "saved_model" or not into_folder:
         return output
     stem = os.path.basename(_default_output(weights, export_format)) if weights else "model" + DEFAULT_EXTENSIONS[export_format]
     return os.path.join(output, stem)
 
 
-def export(prediction_model, export_format, output, saved_model=None, overwrite=False):
+def export(prediction_model, export_format, output, saved_model=None, overwrite=False, precision="f32",
+           calibration=None):
     """Exports in one of ``FORMATS``, safely.
 
     The export is written to a temporary path beside ``output`` and renamed into place when
@@ -327,20 +342,25 @@ def export(prediction_model, export_format, output, saved_model=None, overwrite=
         saved_model (str | None): for tflite, onnx and openvino, an existing batch-1 SavedModel of
             the same model to convert instead of exporting one (saves the trace).
         overwrite (bool): replace an existing ``output`` of any kind.
+        precision (str): one of ``quantization.FORMAT_PRECISIONS[export_format]``.
+        calibration (Sequence[dict] | None): int8 calibration inputs.
 
     Returns:
         str: the written path.
 
     Raises:
         outputs.OutputError: ``output`` exists and is not a previous export of this format.
+        quantization.QuantizationError: the format does not take ``precision``.
     """
     if export_format not in EXPORTERS:
         raise ValueError(f"unknown export format {export_format!r}; choose from {FORMATS}")
+    quantization.check_precision(export_format, precision)
+    options = {"precision": precision, "calibration": calibration} if export_format == "openvino" else {}
     with outputs.atomic_output(output, lambda path: is_previous_export(path, export_format), overwrite) as staged:
         if export_format == "saved_model":
             export_saved_model(prediction_model, staged)
         else:
-            EXPORTERS[export_format](prediction_model, staged, saved_model=saved_model)
+            EXPORTERS[export_format](prediction_model, staged, saved_model=saved_model, **options)
     return os.fspath(output)
 
 
@@ -422,7 +442,7 @@ def _match_detections(reference, candidate, kept_reference, kept_candidate):
     return np.asarray(order, dtype=np.int64)
 
 
-def verify(prediction_model, path, export_format, threads=None, image=None):
+def verify(prediction_model, path, export_format, threads=None, image=None, precision="f32", camera=None):
     """Loads an export back and compares it with the Keras model on the same inputs.
 
     Args:
@@ -431,16 +451,25 @@ def verify(prediction_model, path, export_format, threads=None, image=None):
         export_format (str): its format.
         threads (int | None): runtime threads.
         image (np.ndarray | None): (S, S, 3) preprocessed image; a random one by default.
+        precision (str): the export's; below f32 the detections must agree and the drift is
+            reported (``quantization.detection_drift``) instead of held to ``PARITY_RTOL``.
+        camera (np.ndarray | None): (6,) camera parameters of ``image`` (default: Linemod's).
 
     Returns:
-        dict: see :func:`compare_outputs`.
+        dict: see :func:`compare_outputs` (and ``max_absolute_error`` below f32).
     """
     keras_predictor = runtime.KerasPredictor(prediction_model)
     exported = runtime.load_predictor(path, backend=export_format, threads=threads)
-    image, camera = parity_inputs(keras_predictor.input_size, image=image)
+    image, default_camera = parity_inputs(keras_predictor.input_size, image=image)
+    camera = default_camera if camera is None else np.asarray(camera, np.float32).reshape(1, 6)
     threshold = runtime.get_score_threshold(prediction_model)
-    return compare_outputs(keras_predictor.predict(image, camera), exported.predict(image, camera),
-                           score_threshold=threshold)
+    reference, candidate = keras_predictor.predict(image, camera), exported.predict(image, camera)
+    if precision != "f32":
+        try:
+            return quantization.detection_drift(reference, candidate, score_threshold=threshold)
+        except quantization.QuantizationError as error:
+            raise ExportError(str(error)) from error
+    return compare_outputs(reference, candidate, score_threshold=threshold)
 
 
 def _parse_args(argv):
@@ -466,6 +495,17 @@ def _parse_args(argv):
     parser.add_argument("--no-verify", action="store_true", help="skip the parity check against Keras")
     parser.add_argument("--verify-image", help="image for the parity check (default: reproducible noise)")
     parser.add_argument("--threads", type=int, help="CPU threads for the parity check")
+    parser.add_argument("--precision", choices=quantization.PRECISIONS, default="f32",
+                        help="f32 (default, every format); openvino only: bf16 (f32 weights, bf16 recorded as the "
+                             "inference precision) or int8 (NNCF post-training quantisation on a dataset "
+                             "subcommand's training images; the README's int8 section says what stays in float)")
+    parser.add_argument("--calibration-size", type=int, default=quantization.DEFAULT_CALIBRATION_SIZE,
+                        help="int8: calibration images, spread evenly over the training split (default: "
+                             f"{quantization.DEFAULT_CALIBRATION_SIZE}, or all when fewer)")
+    import generators
+
+    # Only int8 reads a dataset (its calibration images), so the subcommand is optional here.
+    generators.add_dataset_subparsers(parser).required = False
     return parser.parse_args(argv)
 
 
@@ -518,6 +558,10 @@ def _verify_image(path, prediction_model):
 def main(argv=None):
     """Command-line entry point; returns 0 on success (parity included unless ``--no-verify``)."""
     args = _parse_args(argv)
+    problem = quantization.arguments_problem(args.export_format, args.precision, args.dataset_type,
+                                             args.calibration_size)  # fmt: skip
+    if problem:
+        raise SystemExit(problem)
     # Output and inputs are checked before the model is built: a refusal costs no time.
     output = resolve_output(args.output or _default_output(args.weights, args.export_format), args.export_format,
                             args.weights)
@@ -533,17 +577,23 @@ def main(argv=None):
         )
     except (runtime.ModelLoadError, FileNotFoundError) as error:
         raise SystemExit(f"--weights: {error}") from error
-    verify_image = _verify_image(args.verify_image, prediction_model)
+    verify_image, verify_camera = _verify_image(args.verify_image, prediction_model), None
+    calibration = None
+    if args.precision == "int8":
+        calibration = quantization.calibration_from_arguments(args, int(prediction_model.inputs[0].shape[1]))
+    if calibration and verify_image is None:  # a real image with objects in view beats noise
+        verify_image, verify_camera = calibration[0]["image"][0], calibration[0]["camera_parameters"][0]
     start = time.perf_counter()
-    export(prediction_model, args.export_format, output, overwrite=args.overwrite)
-    print(f"exported {args.export_format} to {output} in {time.perf_counter() - start:.1f} s")
+    export(prediction_model, args.export_format, output, overwrite=args.overwrite, precision=args.precision,
+           calibration=calibration)
+    print(f"exported {args.export_format} ({args.precision}) to {output} in {time.perf_counter() - start:.1f} s")
     copied = runtime.copy_training_info(args.weights, output) or _write_converted_info(args.weights, output, prediction_model)
     if copied:
         print(f"wrote the model's metadata to {copied}")
     if not args.no_verify:
         try:
-            report = verify(prediction_model, output, args.export_format, args.threads,
-                            image=verify_image)
+            report = verify(prediction_model, output, args.export_format, args.threads, image=verify_image,
+                            precision=args.precision, camera=verify_camera)
         except ExportError as error:
             print(f"export check FAILED: {error}", file=sys.stderr)
             return 1
@@ -552,7 +602,12 @@ def main(argv=None):
                   "at this score threshold; pass --verify-image with an object in view", file=sys.stderr)  # fmt: skip
             return 0
         errors = ", ".join(f"{name} {value:.2g}" for name, value in report["max_relative_error"].items())
-        print(f"export check passed: {report['detections']} kept detections match Keras; max relative error {errors}")
+        if args.precision != "f32":
+            print(f"export check ({args.precision}): {report['detections']} confident detections agree with Keras; "
+                  f"drift (max relative error, not bounded below f32) {errors}")
+        else:
+            print(f"export check passed: {report['detections']} kept detections match Keras; "
+                  f"max relative error {errors}")
     return 0
 
 

@@ -38,6 +38,9 @@ BACKENDS = ("keras", "saved_model", "onnx", "openvino", "tflite")
 # OpenVINO picks bf16 on CPUs with AMX/AVX512-BF16 unless told otherwise; bf16 loses the 1e-3
 # pose parity with Keras, so f32 is the default and bf16 is opt-in.
 OPENVINO_DEFAULT_PRECISION = "f32"
+# Where export.py records an IR's inference precision (``--precision bf16``) in its rt_info;
+# OpenVinoPredictor uses it unless told a precision.
+OPENVINO_PRECISION_RT_INFO = ("runtime_options", "INFERENCE_PRECISION_HINT")
 
 
 class ModelLoadError(ValueError):
@@ -293,21 +296,23 @@ class OpenVinoPredictor(Predictor):
     Args:
         path (str): the ``.xml`` file.
         threads (int | None): inference threads; None lets OpenVINO decide.
-        precision (str): ``f32`` (default, keeps parity) or ``bf16``.
+        precision (str | None): ``f32`` (keeps parity) or ``bf16``; None: the precision the
+            export recorded (:func:`recorded_openvino_precision`).
     """
 
     backend = "openvino"
 
-    def __init__(self, path, threads=None, precision=OPENVINO_DEFAULT_PRECISION):
+    def __init__(self, path, threads=None, precision=None):
         try:
             import openvino
         except ImportError as error:
             raise ModelLoadError(f"{path}: needs openvino (pip install '.[deploy]')") from error
         core = openvino.Core()
-        config = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY"}
+        model = core.read_model(os.fspath(path))
+        config = {"INFERENCE_PRECISION_HINT": precision or recorded_openvino_precision(model),
+                  "PERFORMANCE_HINT": "LATENCY"}
         if threads:
             config["INFERENCE_NUM_THREADS"] = int(threads)
-        model = core.read_model(os.fspath(path))
         self._compiled = core.compile_model(model, "CPU", config)
         self._request = self._compiled.create_infer_request()
         input_names = {port.get_any_name(): port for port in self._compiled.inputs}
@@ -320,6 +325,21 @@ class OpenVinoPredictor(Predictor):
     def _run(self, image, camera_parameters):
         results = self._request.infer({"image": image, "camera_parameters": camera_parameters})
         return {name: np.array(results[port]) for name, port in self._outputs}
+
+
+def recorded_openvino_precision(openvino_model):
+    """The inference precision an IR's rt_info records (export.py ``--precision bf16``), else f32.
+
+    Args:
+        openvino_model (openvino.Model): a model read from an ``.xml``.
+
+    Returns:
+        str: e.g. ``f32`` or ``bf16``.
+    """
+    key = list(OPENVINO_PRECISION_RT_INFO)
+    if openvino_model.has_rt_info(key):
+        return str(openvino_model.get_rt_info(key).astype(str))
+    return OPENVINO_DEFAULT_PRECISION
 
 
 def _port_name(port):
@@ -564,7 +584,7 @@ def copy_training_info(weights_path, output):
 
 
 def load_predictor(path, backend=None, threads=None, phi=None, num_classes=None, input_size=None,
-                   score_threshold=None, openvino_precision=OPENVINO_DEFAULT_PRECISION):
+                   score_threshold=None, openvino_precision=None):
     """Opens any supported model file behind the common :class:`Predictor` interface.
 
     Args:
@@ -573,7 +593,8 @@ def load_predictor(path, backend=None, threads=None, phi=None, num_classes=None,
         threads (int | None): CPU threads for the runtime.
         phi, num_classes, input_size, score_threshold: for Keras weights files (see
             :func:`load_keras_model`); ``score_threshold`` also applies to ``.keras`` models.
-        openvino_precision (str): OpenVINO inference precision.
+        openvino_precision (str | None): OpenVINO inference precision (default: the one the
+            export recorded, else f32).
 
     Returns:
         Predictor: ready to ``predict``.

@@ -23,7 +23,8 @@ INSTALL_REQUIRES = [
 EXTRAS_REQUIRE = {
     "dev": ["pytest>=8,<10", "ruff>=0.17,<0.18"],
     # Export converters and runtimes (export.py, inference.py on exported models); all from PyPI.
-    "deploy": ["tf2onnx==1.17.0", "onnx==1.23.2", "onnxruntime==1.32.0", "openvino==2026.4.1"],
+    # nncf: export.py --precision int8 (post-training quantisation of the OpenVINO IR).
+    "deploy": ["tf2onnx==1.17.0", "onnx==1.23.2", "onnxruntime==1.32.0", "openvino==2026.4.1", "nncf==3.4.0"],
 }
 
 ENTRY_POINTS = {
@@ -58,6 +59,7 @@ setup(
         "losses",
         "model",
         "outputs",
+        "quantization",
         "runtime",
         "synthesize",
         "train",

@@ -1,0 +1,235 @@
+"""export.py --precision: which format takes which precision, int8 calibration through the training
+preprocessing, the low-precision parity check, and an int8 OpenVINO export that keeps Keras' detections."""
+import numpy as np
+import pytest
+
+import export
+import quantization
+import runtime
+import synthesize
+
+INPUT_SIZE = 128
+NUM_CLASSES = 2
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A tiny synthetic Occlusion-layout dataset: 2 objects, 6 images (3 for training)."""
+    root = str(tmp_path_factory.mktemp("quantize") / "occlusion")
+    synthesize.synthesize(root, layout="occlusion", num_objects=NUM_CLASSES, num_images=6, seed=3, train_fraction=0.5,
+                          width=320, height=240)  # fmt: skip
+    return root
+
+
+@pytest.mark.parametrize("export_format", ["saved_model", "tflite", "onnx"])
+@pytest.mark.parametrize("precision", ["bf16", "int8"])
+def test_only_openvino_takes_bf16_and_int8(export_format, precision):
+    with pytest.raises(quantization.QuantizationError, match=f"--format {export_format} exports f32 only"):
+        quantization.check_precision(export_format, precision)
+    for supported in quantization.PRECISIONS:
+        quantization.check_precision("openvino", supported)
+    assert quantization.INT8_FORMATS == ("openvino",)
+
+
+@pytest.mark.parametrize(("arguments", "message"), [
+    (["--format", "onnx", "--precision", "int8", "occlusion", "data"], "--format onnx exports f32 only"),
+    (["--format", "openvino", "--precision", "int8"], "needs a dataset subcommand"),
+    (["--format", "openvino", "--precision", "bf16", "occlusion", "data"], "does not use it"),
+    (["--format", "openvino", "--precision", "int8", "--calibration-size", "0", "occlusion", "data"],
+     "at least 1"),
+])  # fmt: skip
+def test_export_cli_refuses_precision_mistakes_before_loading_the_model(tmp_path, arguments, message):
+    # The weights do not exist: the refusal must come first.
+    argv = ["--weights", str(tmp_path / "absent.weights.h5"), "--output", str(tmp_path / "out"), *arguments]
+    with pytest.raises(SystemExit, match=message):
+        export.main(argv)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("export_format", ["openvino", "onnx", "tflite"])
+def test_output_without_the_format_extension_is_a_folder(tmp_path, export_format):
+    """``--output DIR`` for a DIR that does not exist yet: OpenVINO would refuse an .xml path without .xml."""
+    extension = export.DEFAULT_EXTENSIONS[export_format]
+    weights = str(tmp_path / "phi_0_best.weights.h5")
+    target = tmp_path / "exports" / "int8"
+    assert export.resolve_output(str(target), export_format, weights) == str(target / f"phi_0_best{extension}")
+    named = str(tmp_path / f"model{extension}")
+    assert export.resolve_output(named, export_format, weights) == named
+
+
+def test_calibration_images_spread_over_the_split():
+    assert quantization.calibration_indices(10, 3) == [0, 4, 9]
+    assert quantization.calibration_indices(4, 300) == [0, 1, 2, 3]
+    with pytest.raises(quantization.QuantizationError, match="no images"):
+        quantization.calibration_indices(0, 3)
+
+
+def test_calibration_inputs_are_the_training_preprocessing(dataset):
+    """Against the training generator's own sample (no augmentation): the same network input."""
+    from generators.occlusion import OcclusionGenerator
+
+    reader = OcclusionGenerator(dataset, train=True, input_size=INPUT_SIZE, six_dof_augmentation=False,
+                                color_augmentation=False, shuffle=False)  # fmt: skip
+    inputs = quantization.calibration_inputs(reader, 2)
+    indices = quantization.calibration_indices(reader.size(), 2)
+    assert len(inputs) == 2
+    for calibration, index in zip(inputs, indices):
+        sample = reader.load_sample(index)
+        np.testing.assert_array_equal(calibration["image"][0], sample["image"])
+        np.testing.assert_allclose(calibration["camera_parameters"][0], sample["camera_parameters"], rtol=1e-6)
+
+
+def _outputs(boxes, scores, labels, translations):
+    count = len(labels)
+    return {"boxes": np.asarray(boxes, np.float32)[None], "scores": np.asarray(scores, np.float32)[None],
+            "labels": np.asarray(labels, np.int32)[None], "rotations": np.zeros((1, count, 3), np.float32),
+            "translations": np.asarray(translations, np.float32)[None]}  # fmt: skip
+
+
+def test_detection_drift_reports_the_drift_and_refuses_lost_detections():
+    reference = _outputs([[10, 10, 50, 50], [60, 60, 90, 90], [0, 0, 1, 1]], [0.9, 0.52, -1], [0, 1, -1],
+                         [[0, 0, 500], [10, 10, 700], [0, 0, 0]])  # fmt: skip
+    # Depth drifts by 7 of 700; the 0.52 detection (within the margin above 0.5) falls below the threshold.
+    candidate = _outputs([[11, 10, 50, 51], [60, 60, 90, 90], [0, 0, 1, 1]], [0.88, 0.49, -1], [0, 1, -1],
+                         [[0, 0, 507], [10, 10, 700], [0, 0, 0]])  # fmt: skip
+    report = quantization.detection_drift(reference, candidate, score_threshold=0.5)
+    assert report["detections"] == 1
+    assert report["max_absolute_error"]["translations"] == pytest.approx(7.0)
+    assert report["max_relative_error"]["translations"] == pytest.approx(7.0 / 500.0)
+    lost = _outputs([[10, 10, 50, 50]], [0.4], [0], [[0, 0, 500]])
+    with pytest.raises(quantization.QuantizationError, match="no match in the export"):
+        quantization.detection_drift(reference, lost, score_threshold=0.5)
+    relabelled = _outputs([[10, 10, 50, 50]], [0.9], [1], [[0, 0, 500]])
+    with pytest.raises(quantization.QuantizationError, match="no match"):
+        quantization.detection_drift(reference, relabelled, score_threshold=0.5)
+
+
+# --------------------------------------------------------------------------- a small IR with the
+# structure quantization.py looks for: four heads whose raw outputs meet in named Concat nodes.
+
+HEAD_CHANNELS = {"class_net_logits": NUM_CLASSES, "regression": 4, "rotation_raw": 3, "translation_raw": 3}
+SMALL_SIZE, SMALL_LEVELS, FEATURES = 32, (8, 4), 16
+# Relative RMS error of the int8 small IR against its f32 self (measured: boxes 0.28, rotations 0.07,
+# translations 0.016; random weights amplify the int8 noise far more than trained ones). Zeroed or
+# garbage outputs give 1 or more.
+SMALL_INT8_TOLERANCE = {"boxes": 0.4, "rotations": 0.15, "translations": 0.05}
+
+
+def _convolution(ops, value, channels, rng, name, kernel=3):
+    port = value if hasattr(value, "get_partial_shape") else value.output(0)
+    inputs = port.get_partial_shape()[1].get_length()
+    weights = rng.normal(0.0, (2.0 / (kernel * kernel * inputs)) ** 0.5, (channels, inputs, kernel, kernel))
+    weights = weights.astype(np.float32)
+    output = ops.convolution(value, ops.constant(weights), [1, 1], [kernel // 2] * 2, [kernel // 2] * 2, [1, 1])
+    output.set_friendly_name(name)  # OpenVINO's own conversion leaves convolutions such names
+    return output
+
+
+def _small_model():
+    """image (1, 32, 32, 3) and camera_parameters (1, 6) in, the five prediction outputs out, no NMS."""
+    import openvino
+    import openvino.opset13 as ops
+
+    rng = np.random.default_rng(0)
+    image = ops.parameter([1, SMALL_SIZE, SMALL_SIZE, 3], np.float32, name="image")
+    camera = ops.parameter([1, 6], np.float32, name="camera_parameters")
+    feature = ops.transpose(ops.multiply(image, ops.constant(np.float32(1.0 / 255.0))), ops.constant([0, 3, 1, 2]))
+    feature = ops.swish(_convolution(ops, feature, FEATURES, rng, "Convolution_1"))
+    levels = [ops.swish(_convolution(ops, ops.max_pool(feature, [s, s], [1, 1], [0, 0], [0, 0], [s, s]).output(0), FEATURES,
+                                     rng, f"Convolution_l{s}")) for s in SMALL_LEVELS]  # fmt: skip
+    raw = {}
+    for head, channels in HEAD_CHANNELS.items():
+        flat = []
+        for index, level in enumerate(levels):
+            hidden = ops.swish(_convolution(ops, level, FEATURES, rng, f"Convolution_{head}_{index}"))
+            output = _convolution(ops, hidden, channels, rng, f"Convolution_{head}_head_{index}", kernel=1)
+            flat.append(ops.reshape(ops.transpose(output, ops.constant([0, 2, 3, 1])), ops.constant([1, -1, channels]),
+                                    special_zero=False))  # fmt: skip
+        raw[head] = ops.concat(flat, axis=1)
+        raw[head].set_friendly_name(f"efficientpose_prediction/{head}/concat")
+    scores = ops.sigmoid(raw["class_net_logits"])
+    outputs = {
+        "boxes": ops.multiply(raw["regression"], ops.constant(np.float32(SMALL_SIZE))),
+        "scores": ops.reduce_max(scores, ops.constant([2]), keep_dims=False),
+        "labels": ops.convert(ops.topk(scores, ops.constant(np.int64(1)), 2, "max", "none").output(1), np.int32),
+        "rotations": ops.multiply(raw["rotation_raw"], ops.constant(np.float32(np.pi))),
+        "translations": ops.multiply(ops.add(raw["translation_raw"], ops.constant(np.float32(2.0))),
+                                     ops.unsqueeze(ops.gather(camera, ops.constant([4]), 1), ops.constant([0]))),
+    }  # fmt: skip
+    results = []
+    for name, value in outputs.items():
+        result = ops.result(value)
+        result.output(0).get_tensor().set_names({name})
+        results.append(result)
+    return openvino.Model(results, [image, camera], "small_efficientpose")
+
+
+def _small_inputs(count, seed=1):
+    rng = np.random.default_rng(seed)
+    camera = np.array([[572.4, 573.6, 325.3, 242.0, 1000.0, 0.05]], np.float32)
+    return [{"image": rng.uniform(0, 255, (1, SMALL_SIZE, SMALL_SIZE, 3)).astype(np.float32), "camera_parameters": camera}
+            for _ in range(count)]  # fmt: skip
+
+
+def _quantized_inputs(openvino_model):
+    """Names of the nodes with a FakeQuantize on an input: the ones that run in int8."""
+    return {operation.get_friendly_name() for operation in openvino_model.get_ops()
+            if any(value.get_node().get_type_name() == "FakeQuantize" for value in operation.input_values())}
+
+
+def test_float_scopes_find_the_heads_and_the_decoding():
+    model = _small_model()
+    heads = set(quantization.float_node_names(model, ["pose_heads"]))
+    expected_heads = {f"Convolution_{head}_head_{index}" for head in ("rotation_raw", "translation_raw")
+                      for index in range(len(SMALL_LEVELS))}  # fmt: skip
+    convolutions = {name for name in heads if name.startswith("Convolution")}
+    assert convolutions == expected_heads  # the head convolutions, not the hidden ones before them
+    subnets = set(quantization.float_node_names(model, ["pose_subnets"]))
+    assert {f"Convolution_rotation_raw_{index}" for index in range(len(SMALL_LEVELS))} <= subnets
+    assert not any(name.startswith(("Convolution_l", "Convolution_1", "Convolution_class", "Convolution_regression"))
+                   for name in subnets)  # fmt: skip
+    decoding = set(quantization.float_node_names(model, ["decoding"]))
+    assert not any(name.startswith("Convolution") for name in decoding)
+    assert {"efficientpose_prediction/rotation_raw/concat"} <= decoding
+    with pytest.raises(quantization.QuantizationError, match="unknown float scope"):
+        quantization.float_node_names(model, ["backbone"])
+
+
+def test_int8_keeps_the_float_scopes_out_and_stays_close_to_f32(tmp_path):
+    """The quantised IR runs through runtime.load_predictor; against the f32 IR on images it was not
+    calibrated on, its outputs stay close; the pose heads have no FakeQuantize unless asked."""
+    import openvino
+
+    calibration = _small_inputs(8)
+    plain = quantization.quantize_openvino(_small_model(), calibration, scopes=())
+    kept = quantization.quantize_openvino(_small_model(), calibration, scopes=("decoding", "pose_heads"))
+    head = "Convolution_rotation_raw_head_0"
+    assert head in _quantized_inputs(plain)
+    assert head not in _quantized_inputs(kept)
+    assert "Convolution_class_net_logits_head_0" in _quantized_inputs(kept)
+    paths = {}
+    for name, model in (("f32", _small_model()), ("int8", kept)):
+        paths[name] = str(tmp_path / f"{name}.xml")
+        openvino.save_model(model, paths[name], compress_to_fp16=False)
+    reference = runtime.load_predictor(paths["f32"], threads=1)
+    quantized = runtime.load_predictor(paths["int8"], threads=1)
+    for inputs in _small_inputs(3, seed=7):
+        expected = reference.predict(inputs["image"], inputs["camera_parameters"])
+        actual = quantized.predict(inputs["image"], inputs["camera_parameters"])
+        for name, tolerance in SMALL_INT8_TOLERANCE.items():
+            error = np.linalg.norm(actual[name] - expected[name]) / np.linalg.norm(expected[name])
+            assert 0.0 < error <= tolerance, name  # 0 would mean nothing was quantised
+
+
+def test_bf16_is_recorded_in_the_ir_and_used_unless_told_otherwise(tmp_path):
+    import openvino
+
+    model = _small_model()
+    quantization.set_inference_precision(model, "bf16")
+    path = str(tmp_path / "bf16.xml")
+    openvino.save_model(model, path, compress_to_fp16=False)
+    assert runtime.recorded_openvino_precision(openvino.Core().read_model(path)) == "bf16"
+    assert runtime.recorded_openvino_precision(_small_model()) == "f32"
+    predictor = runtime.load_predictor(path, threads=1)
+    # CPUs without bf16 arithmetic run f32 whatever the hint; either way the hint reached the plugin.
+    assert str(predictor._compiled.get_property("INFERENCE_PRECISION_HINT")).lower() in ("bf16", "f32", "<type: 'float32'>")
