@@ -27,9 +27,9 @@ DEBUG_ENVIRONMENT = "EFFICIENTPOSE_DEBUG"
 DEBUG_HELP = "show tracebacks and TensorFlow's C++ logs (also EFFICIENTPOSE_DEBUG=1)"
 # The modules of this project: their exception types are errors meant for the user.
 PROJECT_MODULES = {
-    "anchors", "augmentor", "benchmark", "convert_weights", "debug", "eval", "evaluate", "export", "generators",
-    "geometry", "inference", "layers", "losses", "model", "outputs", "runtime", "synthesis", "synthesize", "train",
-    "training", "visualization", "cli", "__main__",
+    "anchors", "augmentor", "benchmark", "benchmarking", "convert_weights", "debug", "eval", "evaluate", "export", "generators",
+    "geometry", "inference", "layers", "losses", "model", "outputs", "quantization", "recipes", "run_config",
+    "runtime", "synthesis", "synthesize", "train", "training", "visualization", "weight_files", "cli", "__main__",
 }  # fmt: skip
 USAGE_ERROR_CODE = 2  # argparse's
 

@@ -26,11 +26,11 @@ returns what it skipped.
 """
 import argparse
 import dataclasses
-import json
 import os
 import re
 
 import cli
+import run_config
 
 cli.quiet_logs()
 
@@ -82,12 +82,8 @@ ORIGINAL_SUBNET_RULES = (
 # Layers of ours that no original file holds: the in-graph ImageNet normalisation.
 NOT_IN_ORIGINAL_FILES = re.compile(r"backbone_normalization_\d+")
 
-# What the original's conventions imply for a converted model (training_info.json).
-ORIGINAL_TRANSLATION_SCALE = 1000.0
-ORIGINAL_SCORE_THRESHOLD = 0.5
 # The original's Occlusion-Linemod objects, in its class order (generators/occlusion.py).
 ORIGINAL_OCCLUSION_OBJECT_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
-TRAINING_INFO_FILENAME = "training_info.json"
 
 
 class WeightsFormatError(ValueError):
@@ -319,7 +315,7 @@ def _mismatch_message(path, original, model, report):
     return "\n".join(lines)
 
 
-def build_converted_model(path, phi, num_classes, score_threshold=ORIGINAL_SCORE_THRESHOLD, **build_options):
+def build_converted_model(path, phi, num_classes, score_threshold=run_config.DEFAULT_SCORE_THRESHOLD, **build_options):
     """Builds our network with the original's wiring and loads an original file into it (strict).
 
     Args:
@@ -354,26 +350,24 @@ def build_converted_model(path, phi, num_classes, score_threshold=ORIGINAL_SCORE
 
 def converted_training_info(phi, num_classes, input_size, class_names=None, object_ids=None, symmetric=None,
                             models_info_path=None, source=None):  # fmt: skip
-    """The ``training_info.json`` of a converted model: the original's conventions throughout."""
-    return {
-        "phi": phi,
-        "input_size": input_size,
-        "num_classes": num_classes,
-        "class_names": list(class_names) if class_names else [f"class_{index}" for index in range(num_classes)],
-        "object_ids": list(object_ids) if object_ids else list(range(num_classes)),
-        "symmetric": list(symmetric) if symmetric else [False] * num_classes,
-        "models_info_path": models_info_path,
-        "translation_scale": ORIGINAL_TRANSLATION_SCALE,
-        "score_threshold": ORIGINAL_SCORE_THRESHOLD,
-        "original_bifpn_outputs": True,
-        "conventions": "original",
-        "converted_from": source,
-    }
+    """The run configuration of a converted model: the original's conventions throughout (its
+    translation scale and score threshold are this project's defaults)."""
+    return run_config.RunConfig(
+        phi=phi,
+        input_size=input_size,
+        num_classes=num_classes,
+        class_names=list(class_names) if class_names else [f"class_{index}" for index in range(num_classes)],
+        object_ids=list(object_ids) if object_ids else list(range(num_classes)),
+        symmetric=list(symmetric) if symmetric else [False] * num_classes,
+        models_info_path=models_info_path,
+        original_bifpn_outputs=True,
+        converted_from=source,
+    )
 
 
 def _object_metadata(args):
     """class names, object ids, symmetry flags from the options and the original's conventions."""
-    from generators.common import LINEMOD_OBJECT_NAMES, LINEMOD_SYMMETRIC_OBJECTS
+    from generators.files import LINEMOD_OBJECT_NAMES, LINEMOD_SYMMETRIC_OBJECTS
 
     if args.object_ids:
         object_ids = [int(value) for value in args.object_ids.split(",")]
@@ -431,7 +425,7 @@ def main(argv=None):
 
     try:
         outputs.check_output(args.output, overwrite=args.overwrite)
-        info_path = os.path.join(os.path.dirname(os.path.abspath(args.output)), TRAINING_INFO_FILENAME)
+        info_path = os.path.join(os.path.dirname(os.path.abspath(args.output)), run_config.FILENAME)
         outputs.check_output(info_path, overwrite=args.overwrite, option="training_info.json beside --output")
         class_names, object_ids, symmetric = _object_metadata(args)
         original = read_original_weights(args.weights)
@@ -450,8 +444,7 @@ def main(argv=None):
     info = converted_training_info(args.phi, args.num_classes, input_size, class_names, object_ids, symmetric,
                                    os.path.abspath(args.models_info) if args.models_info else None,
                                    os.path.abspath(args.weights))  # fmt: skip
-    with outputs.atomic_output(info_path, overwrite=True) as staged, open(staged, "w", encoding="utf-8") as file:
-        json.dump(info, file, indent=2)
+    info.write(info_path)
     print(f"wrote {args.output} and {info_path}")
     return 0
 

@@ -34,6 +34,7 @@ import warnings
 
 import cli
 import outputs
+import run_config
 
 cli.quiet_logs()
 
@@ -44,7 +45,6 @@ from eval import evaluator
 
 # Thresholds of the accuracy-versus-threshold plot, as fractions of the diameter.
 PLOT_THRESHOLDS = np.linspace(0.0, 0.5, 101)
-DEFAULT_SCORE_THRESHOLD = 0.5
 
 
 def build_parser():
@@ -75,7 +75,7 @@ def build_parser():
     parser.add_argument("--input-size", type=int, default=None,
                         help="network input size (default: from training_info.json, else the φ table's)")
     parser.add_argument("--score-threshold", type=float, default=None,
-                        help="detection score threshold (default: from training_info.json, else 0.5)")
+                        help=f"detection score threshold (default: from training_info.json, else {run_config.DEFAULT_SCORE_THRESHOLD})")
     parser.add_argument("--split", choices=("test", "train"), default="test", help="split to evaluate (default: test)")
     parser.add_argument("--output", default=None, help="write every number to this JSON file")
     parser.add_argument("--plot", default=None, help="save the ADD(-S) accuracy-vs-threshold curve to this PNG")
@@ -99,28 +99,25 @@ def _add_bop_scoring_options(subparsers):
         subparser.add_argument("--output", default=argparse.SUPPRESS, help="same as --output before the dataset")
 
 
-def _training_info(weights):
+def _run_config(weights):
     import runtime
 
     try:
-        return runtime.read_training_info(weights) or {}
+        return runtime.read_run_config(weights)
     except runtime.ModelLoadError as error:
         raise SystemExit(str(error)) from error
 
 
 def resolve_settings(args):
     """φ, input size and score threshold: the command line, else training_info.json, else defaults."""
-    info = _training_info(args.weights)
-    phi = args.phi if args.phi is not None else int(info.get("phi", 0))
-    input_size = args.input_size if args.input_size is not None else info.get("input_size")
-    if input_size is None:
-        import model as model_lib
-
-        input_size = model_lib.PHI_PARAMETERS[phi].input_size
+    config = _run_config(args.weights)
+    phi = args.phi if args.phi is not None else (config.phi if config else 0)
+    input_size = args.input_size if args.input_size is not None else (config.input_size if config else None)
+    input_size = run_config.resolve_input_size(phi, input_size)
     threshold = args.score_threshold
     if threshold is None:
-        threshold = float(info.get("score_threshold", DEFAULT_SCORE_THRESHOLD))
-    return phi, int(input_size), threshold
+        threshold = config.score_threshold if config else run_config.DEFAULT_SCORE_THRESHOLD
+    return phi, int(input_size), float(threshold)
 
 
 def load_prediction_model(weights, phi, num_classes, input_size, score_threshold):
@@ -137,8 +134,9 @@ def load_prediction_model(weights, phi, num_classes, input_size, score_threshold
     if predictor.input_size != input_size:
         raise SystemExit(f"--weights {weights}: the model's input is {predictor.input_size}, the data is prepared "
                          f"for {input_size} (--input-size or its training_info.json)")  # fmt: skip
-    recorded = _training_info(weights).get("num_classes")
-    if predictor.backend != "keras" and recorded is not None and int(recorded) != num_classes:
+    config = _run_config(weights)
+    recorded = config.num_classes if config else None
+    if predictor.backend != "keras" and recorded is not None and recorded != num_classes:
         raise SystemExit(f"--weights {weights}: its training_info.json says {recorded} classes, the dataset has "
                          f"{num_classes} objects")  # fmt: skip
     return predictor

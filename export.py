@@ -36,8 +36,10 @@ cli.quiet_logs()
 
 import numpy as np
 
+import geometry
 import outputs
 import quantization
+import run_config
 import runtime
 
 FORMATS = ("saved_model", "tflite", "onnx", "openvino")
@@ -289,7 +291,7 @@ def is_previous_export(path, export_format):
         if not os.path.isdir(path) or not os.path.isfile(os.path.join(path, "saved_model.pb")):
             return False
         known = {"saved_model.pb", "variables", "assets", "fingerprint.pb", "keras_metadata.pb",
-                 runtime.TRAINING_INFO_FILENAME}
+                 run_config.FILENAME}
         return set(os.listdir(path)) <= known
     if not os.path.isfile(path) or not path.endswith(DEFAULT_EXTENSIONS[export_format]):
         return False
@@ -378,7 +380,10 @@ def parity_inputs(input_size, seed=0, image=None):
     """
     if image is None:
         image = np.random.default_rng(seed).uniform(0.0, 255.0, (input_size, input_size, 3))
-    camera = np.array([[572.4114, 573.57043, 325.2611, 242.04899, 1000.0, input_size / 640.0]], np.float32)
+    from generators.common import camera_parameters_vector
+
+    image_scale = input_size / geometry.LINEMOD_IMAGE_SIZE[0]
+    camera = camera_parameters_vector(geometry.LINEMOD_CAMERA_MATRIX, image_scale, geometry.DEFAULT_TRANSLATION_SCALE)[None]
     return np.asarray(image, np.float32)[None], camera
 
 
@@ -451,8 +456,7 @@ def verify(prediction_model, path, export_format, threads=None, image=None, prec
         export_format (str): its format.
         threads (int | None): runtime threads.
         image (np.ndarray | None): (S, S, 3) preprocessed image; a random one by default.
-        precision (str): the export's; below f32 the detections must agree and the drift is
-            reported (``quantization.detection_drift``) instead of held to ``PARITY_RTOL``.
+        precision (str): below f32 the detections must agree, the drift is reported (``quantization.detection_drift``).
         camera (np.ndarray | None): (6,) camera parameters of ``image`` (default: Linemod's).
 
     Returns:
@@ -518,10 +522,8 @@ def _default_output(weights, export_format):
     return stem + ("_saved_model" if export_format == "saved_model" else "") + DEFAULT_EXTENSIONS[export_format]
 
 
-def _write_converted_info(weights, output, prediction_model):
+def _write_converted_info(weights, output, prediction_model, precision=None):
     """The ``training_info.json`` of an export made straight from one of the original's ``.h5`` files."""
-    import json
-
     import convert_weights
 
     if not convert_weights.is_original_weights_file(weights):
@@ -529,16 +531,13 @@ def _write_converted_info(weights, output, prediction_model):
     original = convert_weights.read_original_weights(weights)
     num_classes, _ = original.class_count_and_width()
     phi = original.phis()[0]
-    info = convert_weights.converted_training_info(phi, num_classes, int(prediction_model.inputs[0].shape[1]),
-                                                   source=os.path.abspath(weights))  # fmt: skip
-    info["score_threshold"] = runtime.get_score_threshold(prediction_model)
+    config = convert_weights.converted_training_info(phi, num_classes, int(prediction_model.inputs[0].shape[1]),
+                                                     source=os.path.abspath(weights))  # fmt: skip
     folder = output if os.path.isdir(output) else os.path.dirname(os.path.abspath(output))
-    target = os.path.join(folder, runtime.TRAINING_INFO_FILENAME)
+    target = os.path.join(folder, run_config.FILENAME)
     if os.path.exists(target):
         return None
-    with open(target, "w", encoding="utf-8") as file:
-        json.dump(info, file, indent=2)
-    return target
+    return config.replace(score_threshold=runtime.get_score_threshold(prediction_model), precision=precision).write(target)
 
 
 def _verify_image(path, prediction_model):
@@ -578,16 +577,16 @@ def main(argv=None):
     except (runtime.ModelLoadError, FileNotFoundError) as error:
         raise SystemExit(f"--weights: {error}") from error
     verify_image, verify_camera = _verify_image(args.verify_image, prediction_model), None
-    calibration = None
-    if args.precision == "int8":
-        calibration = quantization.calibration_from_arguments(args, int(prediction_model.inputs[0].shape[1]))
+    size = int(prediction_model.inputs[0].shape[1])
+    calibration = quantization.calibration_from_arguments(args, size) if args.precision == "int8" else None
     if calibration and verify_image is None:  # a real image with objects in view beats noise
         verify_image, verify_camera = calibration[0]["image"][0], calibration[0]["camera_parameters"][0]
     start = time.perf_counter()
     export(prediction_model, args.export_format, output, overwrite=args.overwrite, precision=args.precision,
            calibration=calibration)
     print(f"exported {args.export_format} ({args.precision}) to {output} in {time.perf_counter() - start:.1f} s")
-    copied = runtime.copy_training_info(args.weights, output) or _write_converted_info(args.weights, output, prediction_model)
+    copied = (runtime.copy_training_info(args.weights, output, precision=args.precision)
+              or _write_converted_info(args.weights, output, prediction_model, args.precision))
     if copied:
         print(f"wrote the model's metadata to {copied}")
     if not args.no_verify:
@@ -602,12 +601,9 @@ def main(argv=None):
                   "at this score threshold; pass --verify-image with an object in view", file=sys.stderr)  # fmt: skip
             return 0
         errors = ", ".join(f"{name} {value:.2g}" for name, value in report["max_relative_error"].items())
-        if args.precision != "f32":
-            print(f"export check ({args.precision}): {report['detections']} confident detections agree with Keras; "
-                  f"drift (max relative error, not bounded below f32) {errors}")
-        else:
-            print(f"export check passed: {report['detections']} kept detections match Keras; "
-                  f"max relative error {errors}")
+        bound = "" if args.precision == "f32" else f" (the {args.precision} drift, not bounded)"
+        print(f"export check passed: {report['detections']} kept detections match Keras; max relative error{bound} "
+              f"{errors}")
     return 0
 
 

@@ -19,6 +19,16 @@ import numpy as np
 # (docs/CONVENTIONS.md, camera_parameters). One home for every reader, command and export.
 DEFAULT_TRANSLATION_SCALE = 1000.0
 
+# The camera input a = (f_x, f_y, p_x, p_y, s_translation, s_image) of the paper (Sec. 3.4): the
+# position of each entry in the (B, 6) ``camera_parameters`` vector.
+CAMERA_FX, CAMERA_FY, CAMERA_PX, CAMERA_PY, CAMERA_TRANSLATION_SCALE, CAMERA_IMAGE_SCALE = range(6)
+NUM_CAMERA_PARAMETERS = 6
+
+# Linemod's camera (Hinterstoisser et al. 2012) for its 640x480 images; the default wherever no
+# camera is given (benchmarks, export checks, synthetic data).
+LINEMOD_CAMERA_MATRIX = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+LINEMOD_IMAGE_SIZE = (640, 480)  # width, height
+
 # Below this angle (radians) sin(x)/x is replaced by its Taylor series, whose truncation error
 # (x^6/5040) is far below float64 precision there and avoids 0/0.
 SMALL_ANGLE = 1e-4

@@ -38,6 +38,7 @@ import cv2
 
 import cli
 import outputs
+import run_config
 
 cli.quiet_logs()
 
@@ -144,7 +145,7 @@ def load_camera_file(path):
     Returns:
         CameraSource: per image id (info.yml, scene_camera.json) or a single camera (camera.json).
     """
-    from generators.common import parse_camera_matrix, read_json, read_yaml
+    from generators.files import parse_camera_matrix, read_json, read_yaml
 
     if not os.path.isfile(path):
         raise InferenceSetupError(f"--camera-file not found: {path}")
@@ -234,32 +235,30 @@ class ObjectCatalog:
         )
 
     @classmethod
-    def from_training_info(cls, info, models_info_path=None):
-        """From train.py's ``training_info.json``; ``models_info_path`` overrides its path."""
-        path = models_info_path or info.get("models_info_path")
-        names, object_ids = info.get("class_names"), info.get("object_ids")
-        symmetric = info.get("symmetric")
+    def from_run_config(cls, config, models_info_path=None):
+        """From a model's :class:`run_config.RunConfig`; ``models_info_path`` overrides its path."""
+        path = models_info_path or config.models_info_path
+        names, object_ids, symmetric = config.class_names, config.object_ids, config.symmetric
         if path and os.path.isfile(path):
             return cls.from_models_info(path, object_ids, names, symmetric)
         if path:
             raise InferenceSetupError(
-                f"{info.get('_path', 'training_info.json')}: models_info_path {path} does not exist; "
-                "pass --models-info"
+                f"{config.path or run_config.FILENAME}: models_info_path {path} does not exist; pass --models-info"
             )
         count = len(names or [])
         return cls(names or [], object_ids or [None] * count, symmetric or [False] * count,
-                   [None] * count, info.get("diameters") or [None] * count)
+                   [None] * count, config.diameters or [None] * count)
 
 
-def catalog_from_args(args, training_info):
-    """The catalog from ``--models-info`` and/or the training run's metadata (none: names only)."""
-    if training_info is not None:
-        return ObjectCatalog.from_training_info(training_info, args.models_info)
+def catalog_from_args(args, config):
+    """The catalog from ``--models-info`` and/or the model's run configuration (none: names only)."""
+    if config is not None:
+        return ObjectCatalog.from_run_config(config, args.models_info)
     if args.models_info:
         return ObjectCatalog.from_models_info(args.models_info)
     raise InferenceSetupError(
         "no object metadata: pass --models-info (models_info.yml/json) or keep the training run's "
-        f"{runtime.TRAINING_INFO_FILENAME} beside the weights"
+        f"{run_config.FILENAME} beside the weights"
     )
 
 
@@ -268,22 +267,8 @@ def catalog_from_args(args, training_info):
 # --------------------------------------------------------------------------------------------
 
 
-def valid_detections(outputs, index=0, score_threshold=None):
-    """The kept detections of one image of a prediction output, as NumPy arrays.
-
-    Args:
-        outputs (dict[str, np.ndarray]): a predictor's outputs.
-        index (int): image in the batch.
-        score_threshold (float | None): drop detections below it as well.
-
-    Returns:
-        dict[str, np.ndarray]: boxes (N, 4), scores (N,), labels (N,), rotations (N, 3),
-        translations (N, 3).
-    """
-    keep = outputs["labels"][index] >= 0
-    if score_threshold is not None:
-        keep &= outputs["scores"][index] >= score_threshold
-    return {name: np.asarray(value[index])[keep] for name, value in outputs.items()}
+# The kept detections of one image of a prediction output (runtime's one detection filter).
+valid_detections = runtime.kept_detections
 
 
 def detection_record(image_name, detections, catalog, camera_matrix, frame_index=None, image_size=None):
@@ -324,7 +309,8 @@ def detection_record(image_name, detections, catalog, camera_matrix, frame_index
         "labels": labels,
         "class_names": [catalog.name(label) for label in labels],
         "object_ids": [catalog.object_ids[label] if 0 <= label < len(catalog) else None for label in labels],
-        "rotation_matrices": geometry.axis_angle_to_matrix(rotations).tolist() if labels else [],
+        "rotation_matrices": np.asarray(detections["rotation_matrices"] if "rotation_matrices" in detections
+                                        else geometry.axis_angle_to_matrix(rotations)).tolist() if labels else [],
         "rotations": rotations.tolist(),
         "translations": np.asarray(detections.get("translations", np.zeros((len(labels), 3))), np.float64).tolist(),
     })  # fmt: skip
@@ -374,6 +360,43 @@ def prepare_inputs(image_rgb, camera_matrix, input_size, translation_scale):
     image, image_scale = common.preprocess_image(image_rgb, input_size)
     camera = common.camera_parameters_vector(camera_matrix, image_scale, translation_scale)
     return image[None], camera[None]
+
+
+def timed_prediction(predictor, images_rgb, camera_matrices, translation_scale, score_threshold=None):
+    """Images in, poses out, with the time of each stage: the one timed path of inference and benchmark.
+
+    Preprocessing is :func:`prepare_inputs` per image (batched when there are several), the network
+    is one ``predictor.predict`` call, and the end-to-end time also covers decoding the kept
+    detections (:func:`valid_detections` and the rotation matrices).
+
+    Args:
+        predictor (runtime.Predictor): the model.
+        images_rgb (list[np.ndarray]): (H, W, 3) RGB uint8 images, already decoded.
+        camera_matrices (list[np.ndarray]): (3, 3) per image.
+        translation_scale (float): dataset units per network depth unit.
+        score_threshold (float | None): extra threshold on the kept detections.
+
+    Returns:
+        tuple[list[dict[str, np.ndarray]], tuple[float, float, float]]: per image the detections of
+        :func:`valid_detections` plus ``rotation_matrices`` (N, 3, 3) where the model has rotations;
+        and (preprocessing, network, end to end) in seconds.
+    """
+    start = time.perf_counter()
+    prepared = [prepare_inputs(image, camera_matrix, predictor.input_size, translation_scale)
+                for image, camera_matrix in zip(images_rgb, camera_matrices)]
+    if len(prepared) == 1:
+        image, camera = prepared[0]
+    else:
+        image, camera = (np.concatenate(parts) for parts in zip(*prepared))
+    preprocessed = time.perf_counter()
+    outputs = predictor.predict(image, camera)
+    predicted = time.perf_counter()
+    detections = [valid_detections(outputs, index, score_threshold) for index in range(len(prepared))]
+    for found in detections:
+        if "rotations" in found:
+            found["rotation_matrices"] = geometry.axis_angle_to_matrix(found["rotations"])
+    finished = time.perf_counter()
+    return detections, (preprocessed - start, predicted - preprocessed, finished - start)
 
 
 # --------------------------------------------------------------------------------------------
@@ -526,14 +549,10 @@ def run(predictor, frames, cameras, catalog, output_dir, translation_scale, scor
                 skipped.append(name)
                 continue
             camera_matrix = cameras.camera_for(image_id, name)
-            start = time.perf_counter()
-            image, camera = prepare_inputs(image_rgb, camera_matrix, predictor.input_size, translation_scale)
-            preprocessed = time.perf_counter()
-            outputs = predictor.predict(image, camera)
-            predicted = time.perf_counter()
-            detections = valid_detections(outputs, 0, score_threshold)
+            (detections,), seconds = timed_prediction(predictor, [image_rgb], [camera_matrix], translation_scale,
+                                                      score_threshold)
+            timings.add(*seconds)
             record = detection_record(name, detections, catalog, camera_matrix, frame_index, image_rgb.shape[:2])
-            timings.add(preprocessed - start, predicted - preprocessed, time.perf_counter() - start)
             num_detections += record["num_detections"]
             jsonl.write(json.dumps(record) + "\n")
             canvas = annotate(image_rgb.copy(), record, catalog)
@@ -583,7 +602,7 @@ def build_parser():
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing --output folder whatever it holds")
     parser.add_argument("--score-threshold", type=float,
-                        help="minimum detection score (default: the training run's, else 0.5; an exported "
+                        help=f"minimum detection score (default: the training run's, else {run_config.DEFAULT_SCORE_THRESHOLD}; an exported "
                              "model's NMS keeps the threshold it was exported with, so this can only raise it)")
     parser.add_argument("--phi", type=int, choices=range(8), metavar="{0..7}",
                         help="φ of a .weights.h5 file (default: training_info.json)")
@@ -625,13 +644,14 @@ def main(argv=None):
         check_cameras(kind, source if kind == "images" else None, cameras)
         if not os.path.exists(args.weights):
             raise InferenceSetupError(f"--weights {args.weights}: no such file or folder")
-        training_info = runtime.read_training_info(args.weights) if os.path.exists(args.weights) else None
-        catalog = catalog_from_args(args, training_info)
+        config = runtime.read_run_config(args.weights)
+        catalog = catalog_from_args(args, config)
     except (InferenceSetupError, FileNotFoundError, ValueError) as error:
         raise SystemExit(f"inference.py: {error}") from error
-    info = training_info or {}
-    threshold = args.score_threshold if args.score_threshold is not None else info.get("score_threshold")
-    translation_scale = args.translation_scale or info.get("translation_scale") or DEFAULT_TRANSLATION_SCALE
+    threshold = args.score_threshold
+    if threshold is None and config is not None:
+        threshold = config.score_threshold
+    translation_scale = args.translation_scale or (config.translation_scale if config else DEFAULT_TRANSLATION_SCALE)
     try:
         predictor = runtime.load_predictor(args.weights, threads=args.threads, phi=args.phi,
                                            num_classes=args.num_classes, input_size=args.input_size,

@@ -19,7 +19,9 @@ import tensorflow as tf
 from keras import ops
 
 import anchors as anchor_lib
+import geometry
 from geometry import recover_translation_ops
+from run_config import DEFAULT_SCORE_THRESHOLD
 
 PACKAGE = "EfficientPose"
 
@@ -224,8 +226,10 @@ class CalculateTxTy(keras.layers.Layer):
     def call(self, inputs):
         center_tz, camera_parameters = inputs
         camera = ops.cast(camera_parameters, center_tz.dtype)[:, None, :]
-        fx, fy, px, py = camera[..., 0], camera[..., 1], camera[..., 2], camera[..., 3]
-        translation_scale, image_scale = camera[..., 4], camera[..., 5]
+        fx, fy = camera[..., geometry.CAMERA_FX], camera[..., geometry.CAMERA_FY]
+        px, py = camera[..., geometry.CAMERA_PX], camera[..., geometry.CAMERA_PY]
+        translation_scale = camera[..., geometry.CAMERA_TRANSLATION_SCALE]
+        image_scale = camera[..., geometry.CAMERA_IMAGE_SCALE]
         center_original = center_tz[..., 0:2] / image_scale[..., None]
         tz = center_tz[..., 2] * translation_scale
         return recover_translation_ops(center_original, tz, fx, fy, px, py)
@@ -273,9 +277,8 @@ class GroupNormalization(keras.layers.GroupNormalization):
 
     and applied as one multiply-add, ``x · a_c + b_c`` with ``a_c = γ_c / sqrt(σ²_g + ε)`` and
     ``b_c = β_c − μ_g a_c``. The result equals keras' up to float rounding (tests/test_layers.py
-    checks values and gradients against a NumPy formula). On 2 CPU cores at 64×64×64 it runs
-    GroupNorm + SiLU about 2× faster forward and 1.3× forward + backward
-    (tests/bench/bench_network.py measures the network). Other axes fall back to keras' code.
+    checks values and gradients against a NumPy formula); it is faster than keras' on CPU
+    (``tests/bench/bench_network.py`` measures the network). Other axes fall back to keras' code.
     """
 
     def call(self, inputs):
@@ -317,7 +320,7 @@ class RescaleBoxes(keras.layers.Layer):
 
     def call(self, inputs):
         boxes, labels, camera_parameters = inputs
-        image_scale = ops.cast(camera_parameters[:, 5], boxes.dtype)[:, None, None]
+        image_scale = ops.cast(camera_parameters[:, geometry.CAMERA_IMAGE_SCALE], boxes.dtype)[:, None, None]
         valid = ops.cast(labels >= 0, boxes.dtype)[..., None]
         return boxes / image_scale * valid
 
@@ -363,7 +366,7 @@ class FilterDetections(keras.layers.Layer):
 
     def __init__(
         self,
-        score_threshold=0.5,
+        score_threshold=DEFAULT_SCORE_THRESHOLD,
         nms_threshold=NMS_IOU_THRESHOLD,
         max_detections=MAX_DETECTIONS,
         pre_nms_top_k=PRE_NMS_TOP_K,

@@ -19,10 +19,13 @@ from anchors import (
     CLASS_COLUMN,
     ROTATION_COLUMNS,
     STATE_COLUMN,
+    STATE_IGNORE,
+    STATE_POSITIVE,
     SYMMETRIC_COLUMN,
     TRANSLATION_COLUMNS,
 )
 from geometry import axis_angle_to_matrix_ops
+from recipes import LOSS_WEIGHTS  # paper eq. 12
 
 PACKAGE = "EfficientPose"
 
@@ -31,10 +34,6 @@ FOCAL_ALPHA = 0.25
 FOCAL_GAMMA = 1.5
 # Smooth L1 (Girshick 2015) with keras-retinanet's σ: quadratic below |x| < 1/σ².
 SMOOTH_L1_SIGMA = 3.0
-# Loss weights of paper eq. 12: L = L_class + L_bbox + λ_rep · L_trans, λ_rep = 0.02.
-LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
-STATE_POSITIVE = 1.0
-STATE_IGNORE = -1.0
 PROBABILITY_EPSILON = 1e-7
 
 

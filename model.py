@@ -18,6 +18,15 @@ import numpy as np
 
 import layers as efficientpose_layers
 from anchors import NUM_ANCHORS_PER_LOCATION
+from run_config import DEFAULT_SCORE_THRESHOLD, resolve_input_size
+from weight_files import (  # noqa: F401  (the loading API, also reached as model.*)
+    WeightsMismatchError,
+    WeightsUnavailableError,
+    _is_whole_network_file,
+    check_weights_file,
+    load_weights_by_name,
+    set_layer_weights,
+)
 
 # BatchNormalization settings of EfficientDet / EfficientPose.
 BN_MOMENTUM = 0.997
@@ -80,10 +89,6 @@ BIFPN_NODES = (
 # which returns the top-down nodes for P4..P6 (see build_bifpn).
 BIFPN_OUTPUT_NODES = (3, 4, 5, 6, 7)
 ORIGINAL_BIFPN_OUTPUT_NODES = (3, 2, 1, 0, 7)
-
-
-class WeightsUnavailableError(RuntimeError):
-    """Pretrained weights were asked for but cannot be obtained (no network, missing file)."""
 
 
 def _batch_norm(name):
@@ -157,17 +162,6 @@ def _set_imagenet_normalization(backbone):
             set_layer_weights(layer, [np.asarray(IMAGENET_MEAN_RGB, mean.dtype).reshape(mean.shape),
                                       np.square(np.asarray(IMAGENET_STD_RGB, variance.dtype)).reshape(variance.shape),
                                       count])  # fmt: skip
-
-
-def set_layer_weights(layer, weights):
-    """``layer.set_weights`` that also refreshes a Normalization layer's cached mean and variance.
-
-    keras' Normalization copies its variables into constants when built (``finalize_state``);
-    ``set_weights`` alone would leave the old constants in the graph.
-    """
-    layer.set_weights(weights)
-    if isinstance(layer, keras.layers.Normalization):
-        layer.finalize_state()
 
 
 def _name_preprocessing_layers(backbone):
@@ -397,14 +391,10 @@ def build_translation_subnet(features, parameters, num_anchors):
 
 
 def _resolve_parameters(phi, input_size):
-    if phi not in PHI_PARAMETERS:
-        raise ValueError(f"phi must be one of {sorted(PHI_PARAMETERS)}, got {phi!r}")
-    parameters = PHI_PARAMETERS[phi]
-    if input_size is not None:
-        if int(input_size) <= 0 or int(input_size) % MAX_STRIDE:
-            raise ValueError(f"input_size must be a positive multiple of {MAX_STRIDE}, got {input_size!r}")
-        parameters = parameters._replace(input_size=int(input_size))
-    return parameters
+    size = resolve_input_size(phi, input_size)
+    if size <= 0 or size % MAX_STRIDE:
+        raise ValueError(f"input_size must be a positive multiple of {MAX_STRIDE}, got {input_size!r}")
+    return PHI_PARAMETERS[phi]._replace(input_size=size)
 
 
 def _freeze(training_model, backbone, freeze_bn, freeze_backbone):
@@ -422,7 +412,7 @@ def build_EfficientPose(  # the original's public name
     num_anchors=NUM_ANCHORS_PER_LOCATION,
     freeze_bn=False,
     freeze_backbone=False,
-    score_threshold=0.5,
+    score_threshold=DEFAULT_SCORE_THRESHOLD,
     input_size=None,
     pose_heads=True,
     weights=None,
@@ -521,174 +511,6 @@ def build_EfficientPose(  # the original's public name
     return training_model, prediction_model
 
 
-def _is_whole_network_file(weights):
-    """A file with the whole network's weights (ours, or the original's), not a backbone's."""
-    if str(weights).endswith((".keras", ".weights.h5")):
-        return True
-    import convert_weights
-
-    return str(weights).endswith(".h5") and convert_weights.is_original_weights_file(str(weights))
-
-
-class WeightsMismatchError(ValueError):
-    """A weights file that does not fit the network: lists every unmatched layer and shape."""
-
-
-def _saved_layer_paths(model):
-    """{layer name: its group in a Keras 3 ``.weights.h5``} for a functional model.
-
-    Keras stores a functional model's layers by position, under ``layers/<snake_case class
-    name>[_<n>]`` numbered in ``model.layers`` order (``keras.src.saving.saving_lib``), not under
-    their own names; this reproduces that naming so a mismatch can be reported by layer name.
-    """
-    used, paths = {}, {}
-    for layer in model.layers:
-        base = keras.src.utils.naming.to_snake_case(type(layer).__name__)
-        count = used.get(base)
-        used[base] = 0 if count is None else count + 1
-        paths[layer.name] = f"layers/{base}" if count is None else f"layers/{base}_{count + 1}"
-    return paths
-
-
-def _weights_file_shapes(path):
-    """{group: [variable shapes in order]} of a Keras 3 ``.weights.h5``."""
-    import h5py
-
-    shapes = {}
-    try:
-        with h5py.File(path, "r") as file:
-            layers_group = file.get("layers")
-            if layers_group is None:
-                raise WeightsMismatchError(f"{path}: not a Keras 3 .weights.h5 file (no 'layers' group)")
-            for name, group in layers_group.items():
-                variables = group.get("vars")
-                if variables is not None and len(variables):
-                    shapes[f"layers/{name}"] = [tuple(variables[str(i)].shape) for i in range(len(variables))]
-    except OSError as error:
-        raise WeightsMismatchError(f"{path}: unreadable or truncated HDF5 file ({error})") from error
-    return shapes
-
-
-def _guess_phi(shapes):
-    """φ whose BiFPN width is the most frequent 1-D variable length of a weights file, or None."""
-    widths = {parameters.bifpn_width: phi for phi, parameters in sorted(PHI_PARAMETERS.items(), reverse=True)}
-    counts = collections.Counter(shape[0] for layer in shapes.values() for shape in layer if len(shape) == 1)
-    found = [(counts[width], phi) for width, phi in widths.items() if counts[width]]
-    return max(found)[1] if found else None
-
-
-def check_weights_file(model, path):
-    """Checks, before loading, that a ``.weights.h5`` holds exactly the weights of ``model``.
-
-    Args:
-        model (keras.Model): the training model to fill.
-        path (str): the weights file.
-
-    Raises:
-        WeightsMismatchError: listing the layers whose shapes differ, that the file lacks or that
-            only the file has, and which φ and class count the file looks like.
-    """
-    shapes = _weights_file_shapes(path)
-    paths = _saved_layer_paths(model)
-    expected = {paths[layer.name]: (layer.name, [tuple(w.shape) for w in layer.weights]) for layer in model.layers
-                if layer.weights}  # fmt: skip
-    differ = [f"{name}: file {shapes[group]}, network {want}" for group, (name, want) in expected.items()
-              if group in shapes and shapes[group] != want]  # fmt: skip
-    missing = [name for group, (name, _) in expected.items() if group not in shapes]
-    extra = [f"{group} {shapes[group]}" for group in shapes if group not in expected]
-    if not (differ or missing or extra):
-        return
-    lines = [(f"{path}: the weights do not fit this network ({len(differ)} layers differ in shape, "
-              f"{len(missing)} missing from the file, {len(extra)} only in the file)")]  # fmt: skip
-    for title, items in (("shapes differ", differ), ("missing from the file", missing), ("only in the file", extra)):
-        if items:
-            lines.append(f"  {title}: " + "; ".join(items[:6]) + (f"; … ({len(items) - 6} more)" if len(items) > 6 else ""))
-    phi = _guess_phi(shapes)
-    hint = f"the file looks like φ={phi}" if phi is not None else "the file's φ is unclear"
-    head = paths.get("class_net_predict")
-    if head in shapes and not missing and len(shapes[head][1]) == 4:
-        hint += f" with {shapes[head][1][-1] // NUM_ANCHORS_PER_LOCATION} classes"
-    lines.append(f"  {hint}; pass the --phi and --num-classes it was trained with (or keep its training_info.json beside it)")
-    raise WeightsMismatchError("\n".join(lines))
-
-
-def load_weights_by_name(model, path, skip_mismatch=False):
-    """Loads weights into ``model``: strictly, or (fine-tuning) skipping what does not fit.
-
-    - ``.weights.h5`` files (``model.save_weights``) are matched by the model structure, as Keras
-      does; strict loading checks every layer first (:func:`check_weights_file`).
-    - ``.keras`` archives are matched by layer name (works across class counts, with or without
-      pose heads).
-    - the original EfficientPose's Keras 2 ``.h5`` files (and the COCO EfficientDet files its
-      train.py starts from) go through ``convert_weights.load_original_weights``.
-
-    Args:
-        model (keras.Model): the model to fill.
-        path (str | pathlib.Path): the weights file.
-        skip_mismatch (bool): skip layers that do not fit instead of raising (train.py's
-            fine-tuning only).
-
-    Returns:
-        list[str]: names of the layers that were skipped or left fresh.
-
-    Raises:
-        WeightsUnavailableError: the file does not exist or has an unknown suffix.
-        WeightsMismatchError: a layer does not fit, with ``skip_mismatch=False``, or the file is
-            unreadable.
-    """
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise WeightsUnavailableError(f"weights file not found: {path}")
-    try:
-        return _load_weights_file(model, path, skip_mismatch)
-    except OSError as error:  # h5py's message does not say which file
-        raise WeightsMismatchError(f"{path}: unreadable or truncated weights file ({error})") from error
-
-
-def _load_weights_file(model, path, skip_mismatch):
-    import convert_weights
-
-    name = path.name
-    if name.endswith(".h5") and convert_weights.is_original_weights_file(str(path)):
-        try:
-            report = convert_weights.load_original_weights(model, str(path), skip_mismatch=skip_mismatch)
-        except convert_weights.WeightsFormatError as error:
-            raise WeightsMismatchError(str(error)) from error
-        return report.mismatched + report.not_in_file
-    if name.endswith(".weights.h5"):
-        if skip_mismatch:
-            model.load_weights(path, skip_mismatch=True)
-            return []
-        check_weights_file(model, str(path))
-        model.load_weights(path)
-        return []
-    if not name.endswith(".keras"):
-        raise WeightsUnavailableError(
-            f"{path}: expected a .keras, .weights.h5 or the original EfficientPose's Keras 2 .h5 file"
-        )
-    donor = keras.saving.load_model(path, compile=False, safe_mode=True)
-    donor_layers = {layer.name: layer for layer in donor.layers}
-    skipped = []
-    for layer in model.layers:
-        if not layer.weights:
-            continue
-        source = donor_layers.get(layer.name)
-        source_weights = source.get_weights() if source is not None else None
-        shapes_match = source_weights is not None and [w.shape for w in source_weights] == [
-            tuple(w.shape) for w in layer.weights
-        ]
-        if shapes_match:
-            set_layer_weights(layer, source_weights)
-            continue
-        skipped.append(layer.name)
-    if skipped and not skip_mismatch:
-        raise WeightsMismatchError(
-            f"{path}: {len(skipped)} layers of the network have no weights of the same shape in the file: "
-            + ", ".join(skipped[:8]) + (" …" if len(skipped) > 8 else "")
-        )
-    return skipped
-
-
 _FOLDABLE_CONVOLUTIONS = (keras.layers.Conv2D, keras.layers.DepthwiseConv2D, keras.layers.SeparableConv2D)
 
 
@@ -744,8 +566,7 @@ def fold_batch_normalization(model):
     convolution with scaled kernels and a bias. Keras 3 runs batch norm as separate multiply and
     add passes over the feature map, while a convolution with a bias fuses with its activation in
     TensorFlow's CPU graph optimiser; at φ=0 this folds 78 of the 108 batch norms (the backbone's
-    and the BiFPN's) and makes the φ=0 prediction network 13% faster with pose heads and 18% without on 2 CPU
-    cores (tests/bench/bench_network.py: 137.0 → 119.3 ms and 112.3 → 91.9 ms).
+    and the BiFPN's). ``tests/bench/bench_network.py`` measures the speed-up (the README quotes it).
 
     Use it for inference and export only: the copy does not share weights with ``model``, so it
     must be made after training. Outputs equal the original's up to float rounding.

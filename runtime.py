@@ -20,19 +20,15 @@ Example:
     >>> outputs["rotations"].shape  # doctest: +SKIP
     (1, 100, 3)
 """
-import json
 import os
-import shutil
 
 import numpy as np
+
+import run_config
 
 INPUT_NAMES = ("image", "camera_parameters")
 OUTPUT_NAMES = ("boxes", "scores", "labels", "rotations", "translations")
 DETECTION_OUTPUT_NAMES = ("boxes", "scores", "labels")
-# Written by train.py beside its checkpoints (training.TRAINING_INFO_FILENAME).
-TRAINING_INFO_FILENAME = "training_info.json"
-# train.py's default (the original's), used when nothing else names a threshold.
-DEFAULT_SCORE_THRESHOLD = 0.5
 BACKENDS = ("keras", "saved_model", "onnx", "openvino", "tflite")
 
 # OpenVINO picks bf16 on CPUs with AMX/AVX512-BF16 unless told otherwise; bf16 loses the 1e-3
@@ -77,19 +73,40 @@ def backend_for_path(path):
 def configure_tensorflow_threads(threads):
     """Sets TensorFlow's intra- and inter-op thread pools; must run before TF executes any op.
 
+    TensorFlow fixes its pools when it first runs an op; a later request cannot change them. That
+    is reported with a warning (the pools in use are named), not ignored, so a benchmark never
+    claims thread settings it did not get.
+
     Args:
         threads (int | None): threads per pool; None keeps TensorFlow's default (all cores).
+
+    Returns:
+        dict[str, int]: ``tf_intra_op`` and ``tf_inter_op`` as TensorFlow reports them afterwards
+        (0 is TensorFlow's default: one thread per core).
     """
-    if not threads:
-        return
     import tensorflow as tf
 
-    try:
-        tf.config.threading.set_intra_op_parallelism_threads(int(threads))
-        tf.config.threading.set_inter_op_parallelism_threads(int(threads))
-    except RuntimeError:
-        # TensorFlow was already initialised by an earlier call in this process; its pools stay.
-        pass
+    if threads:
+        try:
+            tf.config.threading.set_intra_op_parallelism_threads(int(threads))
+            tf.config.threading.set_inter_op_parallelism_threads(int(threads))
+        except RuntimeError:
+            pass
+    used = tensorflow_thread_settings()
+    if threads and (used["tf_intra_op"], used["tf_inter_op"]) != (int(threads), int(threads)):
+        import warnings
+
+        warnings.warn(f"--threads {threads}: TensorFlow was already running with intra-op {used['tf_intra_op']}, "
+                      f"inter-op {used['tf_inter_op']} threads (0 = one per core); those stay", stacklevel=2)
+    return used
+
+
+def tensorflow_thread_settings():
+    """TensorFlow's intra- and inter-op pool sizes as it reports them (0: its default, one per core)."""
+    import tensorflow as tf
+
+    return {"tf_intra_op": tf.config.threading.get_intra_op_parallelism_threads(),
+            "tf_inter_op": tf.config.threading.get_inter_op_parallelism_threads()}
 
 
 def _as_inputs(image, camera_parameters):
@@ -116,6 +133,26 @@ def _normalise_outputs(outputs):
             raise ModelLoadError(f"model output '{name}' missing (outputs: {sorted(outputs)})")
     result["labels"] = result["labels"].astype(np.int32)
     return result
+
+
+def kept_detections(outputs, index=0, score_threshold=None):
+    """The kept detections of one image of a prediction output (padding, label -1, dropped).
+
+    The one detection filter: inference, the evaluator and the export checks all use it.
+
+    Args:
+        outputs (dict[str, np.ndarray]): a predictor's batched outputs.
+        index (int): image in the batch.
+        score_threshold (float | None): drop detections below it as well.
+
+    Returns:
+        dict[str, np.ndarray]: every output of that image, kept rows only (boxes (N, 4), scores (N,),
+        labels (N,), rotations (N, 3), translations (N, 3)).
+    """
+    keep = np.asarray(outputs["labels"][index]) >= 0
+    if score_threshold is not None:
+        keep &= np.asarray(outputs["scores"][index]) >= score_threshold
+    return {name: np.asarray(value[index])[keep] for name, value in outputs.items()}
 
 
 class Predictor:
@@ -150,9 +187,24 @@ class Predictor:
     def _run(self, image, camera_parameters):
         raise NotImplementedError
 
+    def thread_settings(self):
+        """The thread settings this runtime actually runs with, as it reports them.
+
+        Returns:
+            dict[str, int | str]: runtime-specific keys (TensorFlow's pools by default).
+        """
+        return tensorflow_thread_settings()
+
 
 class KerasPredictor(Predictor):
-    """A Keras prediction model, called through one traced ``tf.function`` (no per-call retrace).
+    """A Keras prediction model, called through ``tf.function`` traced once per batch size.
+
+    With ``fixed_batch`` (the default) each batch size gets its own trace with the batch fixed in
+    the input signature. ``FilterDetections`` then runs the per-image NMS op instead of
+    ``tf.image.non_max_suppression_padded``, whose ``While`` loop is slower even without
+    detections (README, Benchmark); both keep the same detections (``tests/test_inference.py``
+    compares them). ``fixed_batch=False`` keeps one trace with a free batch size, as a
+    SavedModel's signature has.
 
     Args:
         model (keras.Model): the prediction model of ``build_EfficientPose``.
@@ -160,29 +212,57 @@ class KerasPredictor(Predictor):
         fold_batch_norm (bool): run a copy with the batch norms folded into the convolutions
             (``model.fold_batch_normalization``: same outputs, faster). The copy holds the
             weights of the moment it is made, so pass False for a model that is still training.
+        fixed_batch (bool): one trace per batch size with the batch fixed (fast NMS), or one
+            trace with a free batch size.
     """
 
     backend = "keras"
 
-    def __init__(self, model, path="<in memory>", fold_batch_norm=True):
-        import tensorflow as tf
-
+    def __init__(self, model, path="<in memory>", fold_batch_norm=True, fixed_batch=True):
         import model as model_lib
 
-        input_size = int(model.inputs[0].shape[1])
-        super().__init__(path, input_size)
+        super().__init__(path, int(model.inputs[0].shape[1]))
         self.model = model_lib.fold_batch_normalization(model) if fold_batch_norm else model
-        signature = [
-            tf.TensorSpec((None, input_size, input_size, 3), tf.float32, name="image"),
-            tf.TensorSpec((None, 6), tf.float32, name="camera_parameters"),
-        ]
-        self._function = tf.function(self._call_model, input_signature=signature, autograph=False)
+        self.fixed_batch = bool(fixed_batch)
+        self._functions = {}  # batch size (None: free) -> traced tf.function
 
-    def _call_model(self, image, camera_parameters):
-        return call_prediction_model(self.model, image, camera_parameters)
+    def function_for(self, batch_size):
+        """The traced function that runs a batch of ``batch_size`` images (traced on first use).
+
+        Args:
+            batch_size (int): B of the image batch.
+
+        Returns:
+            tf.types.experimental.GenericFunction: call with (image, camera_parameters).
+        """
+        import tensorflow as tf
+
+        key = int(batch_size) if self.fixed_batch else None
+        if key not in self._functions:
+            size = self.input_size
+            signature = [
+                tf.TensorSpec((key, size, size, 3), tf.float32, name="image"),
+                tf.TensorSpec((key, 6), tf.float32, name="camera_parameters"),
+            ]
+
+            def call(image, camera_parameters):
+                return call_prediction_model(self.model, image, camera_parameters)
+
+            function = tf.function(call, input_signature=signature, autograph=False)
+            # TensorFlow counts traces of every predictor's function together and warns of
+            # "excessive retracing"; each of these is one deliberate trace per batch size.
+            logger = tf.get_logger()
+            level = logger.level
+            logger.setLevel("ERROR")
+            try:
+                function.get_concrete_function()
+            finally:
+                logger.setLevel(level)
+            self._functions[key] = function
+        return self._functions[key]
 
     def _run(self, image, camera_parameters):
-        outputs = self._function(image, camera_parameters)
+        outputs = self.function_for(image.shape[0])(image, camera_parameters)
         return {name: value.numpy() for name, value in outputs.items()}
 
 
@@ -275,6 +355,9 @@ class OnnxPredictor(Predictor):
         options = onnxruntime.SessionOptions()
         if threads:
             options.intra_op_num_threads = int(threads)
+            # Sequential execution runs one node at a time on the intra-op pool, so the process
+            # uses ``threads`` cores, as TensorFlow's and OpenVINO's settings do.
+            options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
             options.inter_op_num_threads = 1
         self._session = onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
         inputs = {node.name: node for node in self._session.get_inputs()}
@@ -288,6 +371,12 @@ class OnnxPredictor(Predictor):
     def _run(self, image, camera_parameters):
         values = self._session.run(self._output_names, {"image": image, "camera_parameters": camera_parameters})
         return dict(zip(self._output_names, values))
+
+    def thread_settings(self):
+        """ONNX Runtime's session options (0: its default, one thread per physical core)."""
+        options = self._session.get_session_options()
+        return {"ort_intra_op": options.intra_op_num_threads, "ort_inter_op": options.inter_op_num_threads,
+                "ort_execution_mode": str(options.execution_mode).split(".")[-1]}
 
 
 class OpenVinoPredictor(Predictor):
@@ -325,6 +414,17 @@ class OpenVinoPredictor(Predictor):
     def _run(self, image, camera_parameters):
         results = self._request.infer({"image": image, "camera_parameters": camera_parameters})
         return {name: np.array(results[port]) for name, port in self._outputs}
+
+    def thread_settings(self):
+        """What the compiled model reports: its threads, streams and inference precision."""
+        settings = {}
+        for key, name in (("INFERENCE_NUM_THREADS", "ov_inference_num_threads"), ("NUM_STREAMS", "ov_num_streams"),
+                          ("INFERENCE_PRECISION_HINT", "ov_inference_precision")):
+            try:
+                settings[name] = str(self._compiled.get_property(key))
+            except RuntimeError:
+                settings[name] = "not reported"
+        return settings
 
 
 def recorded_openvino_precision(openvino_model):
@@ -364,7 +464,8 @@ class TFLitePredictor(Predictor):
     def __init__(self, path, threads=None):
         import tensorflow as tf
 
-        self._interpreter = tf.lite.Interpreter(model_path=os.fspath(path), num_threads=threads or None)
+        self._threads = int(threads) if threads else None
+        self._interpreter = tf.lite.Interpreter(model_path=os.fspath(path), num_threads=self._threads)
         signatures = self._interpreter.get_signature_list()
         if "serving_default" not in signatures:
             raise ModelLoadError(f"{path}: TFLite model has no 'serving_default' signature (has {sorted(signatures)})")
@@ -381,6 +482,11 @@ class TFLitePredictor(Predictor):
             self._interpreter.resize_tensor_input(self._runner.get_input_details()["image"]["index"], image.shape)
             self._batch = image.shape[0]
         return self._runner(image=image, camera_parameters=camera_parameters)
+
+    def thread_settings(self):
+        """The interpreter's thread count (the interpreter cannot be asked; -1 is its own choice)
+        and TensorFlow's pools, which run the Flex (TensorFlow) ops of the graph."""
+        return {"tflite_num_threads": self._threads if self._threads else -1, **tensorflow_thread_settings()}
 
 
 def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_threshold=None, pose_heads=True):
@@ -426,44 +532,35 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
     import convert_weights
 
     original = path.lower().endswith(".h5") and convert_weights.is_original_weights_file(path)
-    info = {} if original else (read_training_info(path) or {})
+    config = None if original else read_run_config(path)
     if original:
         phi, num_classes = _original_file_settings(path, phi, num_classes)
-    _cross_check(info, phi=phi, num_classes=num_classes, input_size=input_size)
-    phi = phi if phi is not None else info.get("phi")
-    num_classes = num_classes if num_classes is not None else info.get("num_classes")
+    if config is not None:
+        try:
+            config.cross_check(phi=phi, num_classes=num_classes, input_size=input_size)
+        except run_config.RunConfigError as error:
+            raise ModelLoadError(str(error)) from error
+        phi = config.phi if phi is None else phi
+        num_classes = config.num_classes if num_classes is None else num_classes
+        input_size = config.input_size if input_size is None else input_size
+        score_threshold = config.score_threshold if score_threshold is None else score_threshold
     if phi is None or num_classes is None:
         raise ModelLoadError(
-            f"{path}: a weights file needs --phi and --num-classes (no {TRAINING_INFO_FILENAME} beside it)"
+            f"{path}: a weights file needs --phi and --num-classes (no {run_config.FILENAME} beside it)"
         )
-    input_size = input_size if input_size is not None else info.get("input_size")
     if score_threshold is None:
-        score_threshold = info.get("score_threshold", DEFAULT_SCORE_THRESHOLD)
+        score_threshold = run_config.DEFAULT_SCORE_THRESHOLD
     import model as model_lib
 
     try:
         _, prediction_model = model_lib.build_EfficientPose(
             int(phi), int(num_classes), input_size=input_size, score_threshold=float(score_threshold),
             pose_heads=pose_heads, weights=path, strict_weights=True,
-            original_bifpn_outputs=original or bool(info.get("original_bifpn_outputs", False)),
+            original_bifpn_outputs=original or bool(config is not None and config.original_bifpn_outputs),
         )
     except (model_lib.WeightsUnavailableError, ValueError, OSError) as error:
         raise ModelLoadError(f"cannot load {path} as φ={phi} with {num_classes} classes: {error}") from error
     return prediction_model
-
-
-_ASKED_BY = {"phi": "--phi", "num_classes": "--num-classes, or the dataset's object count", "input_size": "--input-size"}
-
-
-def _cross_check(info, **asked):
-    """A training_info.json that contradicts the command line (or the dataset) is an error naming both sides."""
-    for key, value in asked.items():
-        recorded = info.get(key)
-        if value is not None and recorded is not None and int(value) != int(recorded):
-            raise ModelLoadError(
-                f"{info['_path']} says {key} = {recorded}, but {value} was asked for ({_ASKED_BY[key]}); "
-                f"the weights beside it were trained with {key} = {recorded}"
-            )
 
 
 def _original_file_settings(path, phi, num_classes):
@@ -515,72 +612,44 @@ def set_score_threshold(prediction_model, score_threshold):
     _filter_layer(prediction_model).score_threshold = float(score_threshold)
 
 
-def find_training_info(weights_path):
-    """Path of the ``training_info.json`` that belongs to a model, or None.
-
-    Looked for inside a SavedModel directory, then beside the file (train.py writes it next to its
-    checkpoints; export.py copies it next to its exports).
+def read_run_config(model_path):
+    """The model's :class:`run_config.RunConfig` (its ``training_info.json``), or None without one.
 
     Args:
-        weights_path (str | os.PathLike): weights file, exported model or SavedModel directory.
-
-    Returns:
-        str | None: the JSON file, if one exists.
-    """
-    path = os.path.abspath(os.fspath(weights_path))
-    candidates = [os.path.join(path, TRAINING_INFO_FILENAME)] if os.path.isdir(path) else []
-    candidates.append(os.path.join(os.path.dirname(path), TRAINING_INFO_FILENAME))
-    return next((candidate for candidate in candidates if os.path.isfile(candidate)), None)
-
-
-def read_training_info(weights_path):
-    """The training run's metadata for a model (see train.py ``write_training_info``), if any.
-
-    Args:
-        weights_path (str | os.PathLike): weights file, exported model or SavedModel directory.
-
-    Returns:
-        dict | None: with ``phi``, ``input_size``, ``num_classes``, ``class_names``,
-        ``object_ids``, ``symmetric``, ``models_info_path``, ``translation_scale``,
-        ``score_threshold``, ...; None when there is no such file.
+        model_path (str | os.PathLike): weights file, exported model or SavedModel directory.
 
     Raises:
-        ModelLoadError: the file exists but is not a JSON object.
+        ModelLoadError: the file exists but is not a valid run configuration (file and key named).
     """
-    found = find_training_info(weights_path)
-    if found is None:
-        return None
-    with open(found, encoding="utf-8") as file:
-        try:
-            info = json.load(file)
-        except json.JSONDecodeError as error:
-            raise ModelLoadError(f"{found}: not valid JSON ({error})") from error
-    if not isinstance(info, dict):
-        raise ModelLoadError(f"{found}: expected a JSON object")
-    info["_path"] = found
-    return info
+    try:
+        return run_config.read_for_model(model_path)
+    except run_config.RunConfigError as error:
+        raise ModelLoadError(str(error)) from error
 
 
-def copy_training_info(weights_path, output):
-    """Copies a model's ``training_info.json`` next to (or into) its export, unless one is there.
+def copy_training_info(weights_path, output, **changes):
+    """Writes a model's run configuration next to (or into) its export, unless one is there.
+
+    The copy is in the current format (an older file is upgraded), with ``changes`` applied (e.g.
+    the export's ``precision``).
 
     Args:
         weights_path (str): the source model.
         output (str): the exported file or SavedModel directory.
+        **changes: :class:`run_config.RunConfig` fields to change in the copy.
 
     Returns:
         str | None: the written file, or None when there was nothing to copy or one exists.
     """
-    source = find_training_info(weights_path)
-    if source is None:
+    config = read_run_config(weights_path)
+    if config is None:
         return None
     output = os.path.abspath(os.fspath(output))
     folder = output if os.path.isdir(output) else os.path.dirname(output)
-    target = os.path.join(folder, TRAINING_INFO_FILENAME)
+    target = os.path.join(folder, run_config.FILENAME)
     if os.path.exists(target):
         return None
-    shutil.copyfile(source, target)
-    return target
+    return config.replace(**changes).write(target)
 
 
 def load_predictor(path, backend=None, threads=None, phi=None, num_classes=None, input_size=None,

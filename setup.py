@@ -48,6 +48,7 @@ setup(
     py_modules=[
         "anchors",
         "benchmark",
+        "benchmarking",
         "cli",
         "convert_weights",
         "debug",
@@ -60,14 +61,17 @@ setup(
         "model",
         "outputs",
         "quantization",
+        "recipes",
+        "run_config",
         "runtime",
         "synthesize",
         "train",
         "training",
         "visualization",
+        "weight_files",
     ],
     # Editable installs (`pip install -e .`, what the Makefile does) map these to the checkout;
-    # the project runs from its checkout, as DESIGN.md says.
+    # the project runs from its checkout (README, "Layout").
     packages=["generators", "augmentor", "eval", "synthesis"],
     install_requires=INSTALL_REQUIRES,
     extras_require=EXTRAS_REQUIRE,

@@ -30,7 +30,6 @@ TensorBoard events go to ``--tensorboard-dir``.
 import argparse
 import datetime
 import importlib.util
-import json
 import os
 import sys
 
@@ -39,100 +38,35 @@ import cli
 
 cli.quiet_logs()
 
-import numpy as np
 
 training = cli.lazy_import("training")
 
-# === The paper's recipe (Bukschat & Vetter 2020, Sec. 4.2) and the original train.py ===
-DEFAULT_PHI = 0
-DEFAULT_BATCH_SIZE = 1
-DEFAULT_LEARNING_RATE = 1e-4
-ADAM_CLIPNORM = 0.001
-DEFAULT_EPOCHS = 500
-# The original's "epoch": 10 passes over the 179 training images of one Linemod object.
-DEFAULT_STEPS = 179 * 10
-DEFAULT_EVAL_EVERY = 1
-DEFAULT_SCORE_THRESHOLD = 0.5
-DEFAULT_WORKERS = 4
-DEFAULT_MAX_QUEUE_SIZE = 10
-# Loss weights of the original train.py (classification 1, box 1, transformation 0.02).
-DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
-# ReduceLROnPlateau of the original train.py, on the mean point distance (mm).
-PLATEAU_FACTOR = 0.5
-PLATEAU_PATIENCE = 25
-PLATEAU_MIN_DELTA = 1e-4
-PLATEAU_MIN_LR = 1e-7
-PLATEAU_MONITOR = "MixedAveragePointDistanceMean_in_mm"
-
-STRATEGIES = ("default", "mirrored", "multi-worker")
-
-# Named recipes: defaults for the options below, found by the learning benchmarks on 2 CPU cores
-# from random initialisation. ``paper`` changes nothing.
-_OVERFIT_RECIPE = {
-    "lr": 1e-3,
-    "warmup_steps": 25,
-    "input_size": 256,
-    "batch_size": 8,
-    "no_freeze_bn": True,
-    "bn_momentum": 0.9,
-    "no_color_augmentation": True,
-    "no_6dof_augmentation": True,
-    "steps": 25,
-    "epochs": 20,
-    "lr_schedule": "cosine",
-}
-
-RECIPES = {
-    "paper": {},
-    # tests/bench/bench_overfit.py: memorise 8 images of one object (no augmentation).
-    # Trainable BN at batch 1 learns fast but its per-image statistics differ from the moving
-    # averages inference uses (no detections at evaluation); frozen BN from random weights is an
-    # unnormalised network that learns classification very slowly. A batch of all 8 images makes
-    # batch and moving statistics agree.
-    "overfit": _OVERFIT_RECIPE,
-    # make demo (scripts/demo.sh): learn a small, easy synthetic Occlusion-layout dataset (3 objects,
-    # 270 training / 30 test images, rotations within 20° of an upright view, depth 390-410 mm) in
-    # 14 epochs of 25 steps, evaluated after every epoch, with an 11-minute cap. Measured on 2 cores
-    # (seed 0, all 14 epochs in 10.8 min with the evaluations): test ADD(-S) mug 43%, vase* (ADD-S)
-    # 77%, lblock 37%, box mAP 0.97, rotation error 15°, translation error 11 mm. Detection and the
-    # 2D centre are learned; rotation and depth only as coarsely as the narrow ranges let pass.
-    "cpu-demo": {**_OVERFIT_RECIPE, "epochs": 14, "eval_every": 1, "time_budget": 11.0},
-}
-
+import run_config
+from recipes import (
+    ADAM_CLIPNORM,
+    DEFAULT_BATCH_SIZE,
+    DEFAULT_EPOCHS,
+    DEFAULT_EVAL_EVERY,
+    DEFAULT_LEARNING_RATE,
+    DEFAULT_MAX_QUEUE_SIZE,
+    DEFAULT_PHI,
+    DEFAULT_STEPS,
+    DEFAULT_WORKERS,
+    LOSS_WEIGHTS,
+    PLATEAU_FACTOR,
+    PLATEAU_MIN_DELTA,
+    PLATEAU_MIN_LR,
+    PLATEAU_MONITOR,
+    PLATEAU_PATIENCE,
+    RECIPES,
+    STRATEGIES,
+    parse_loss_weights,
+    recipe_help,
+    validate_recipes,
+)
+from run_config import DEFAULT_SCORE_THRESHOLD
 
 # --------------------------------------------------------------------------- command line
-
-
-def _loss_weights(text):
-    weights = dict(DEFAULT_LOSS_WEIGHTS)
-    for item in text.split(","):
-        if not item.strip():
-            continue
-        name, _, value = item.partition("=")
-        name = name.strip()
-        if name not in weights or not value:
-            raise argparse.ArgumentTypeError(
-                f"--loss-weights: expected name=value pairs with names {sorted(weights)}, got {item!r}"
-            )
-        weights[name] = float(value)
-    return weights
-
-
-def _option_text(key, value):
-    flag = "--" + key.replace("_", "-")
-    if value is True:
-        return flag
-    if isinstance(value, dict):
-        return f"{flag} " + ",".join(f"{name}={weight:g}" for name, weight in value.items())
-    return f"{flag} {value:g}" if isinstance(value, float) else f"{flag} {value}"
-
-
-def _recipe_help():
-    lines = []
-    for name, settings in RECIPES.items():
-        described = " ".join(_option_text(key, value) for key, value in settings.items())
-        lines.append(f"{name}: {described or 'the paper recipe (the defaults)'}")
-    return "; ".join(lines)
 
 
 def build_parser():
@@ -142,14 +76,14 @@ def build_parser():
     date_and_time = datetime.datetime.now().strftime("%Y_%m_%d_%H_%M_%S")
     parser = argparse.ArgumentParser(
         description="Train EfficientPose on a Linemod, Occlusion or BOP dataset.",
-        epilog="Recipes: " + _recipe_help(),
+        epilog="Recipes: " + recipe_help(),
     )
     parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     add = parser.add_argument
     add("--recipe", choices=sorted(RECIPES), default="paper",
         help="named set of defaults (explicit options still win); 'cpu-demo' is the make-demo recipe "
              "for CPUs from random initialisation, 'overfit' the learning benchmark's; default: paper")
-    add("--phi", type=int, default=DEFAULT_PHI, choices=range(8), help="scaling coefficient φ (default: 0)")
+    add("--phi", type=int, default=DEFAULT_PHI, choices=range(8), help="scaling coefficient φ (default: %(default)s)")
     add("--input-size", type=int, default=None,
         help="square network input size, a multiple of 128 (default: the φ table's, 512 for φ=0)")
     add("--weights", default=None,
@@ -165,18 +99,18 @@ def build_parser():
         help="momentum of the batch-norm moving statistics (default: the model's, 0.997 / keras' 0.99); "
              "with trainable BN from random initialisation a low value (0.9) lets inference-mode "
              "statistics follow the training ones within tens of steps")
-    add("--batch-size", type=int, default=DEFAULT_BATCH_SIZE, help="images per step (default: 1)")
-    add("--lr", type=float, default=DEFAULT_LEARNING_RATE, help="Adam learning rate (default: 1e-4)")
-    add("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up over this many steps (default: 0)")
+    add("--batch-size", type=int, default=DEFAULT_BATCH_SIZE, help="images per step (default: %(default)s)")
+    add("--lr", type=float, default=DEFAULT_LEARNING_RATE, help="Adam learning rate (default: %(default)g)")
+    add("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up over this many steps (default: %(default)s)")
     add("--lr-schedule", choices=("plateau", "cosine"), default="plateau",
         help="plateau: ReduceLROnPlateau on the mean point distance (the paper); cosine: half-cosine "
              "decay to 1%% of --lr over the whole run after the warm-up (no plateau reduction)")
-    add("--loss-weights", type=_loss_weights, default=dict(DEFAULT_LOSS_WEIGHTS),
-        help="e.g. 'classification=1,regression=1,transformation=0.02' (the default)")
-    add("--epochs", type=int, default=DEFAULT_EPOCHS, help="number of epochs (default: 500)")
-    add("--steps", type=int, default=DEFAULT_STEPS, help="steps per epoch (default: 1790)")
+    add("--loss-weights", type=parse_loss_weights, default=dict(LOSS_WEIGHTS),
+        help="name=value pairs over the paper's eq. 12 weights (default: " + ",".join(f"{name}={value:g}" for name, value in LOSS_WEIGHTS.items()) + ")")
+    add("--epochs", type=int, default=DEFAULT_EPOCHS, help="number of epochs (default: %(default)s)")
+    add("--steps", type=int, default=DEFAULT_STEPS, help="steps per epoch (default: %(default)s)")
     add("--eval-every", type=int, default=DEFAULT_EVAL_EVERY,
-        help="evaluate every N epochs, and after the last (default: 1, as the original)")
+        help="evaluate every N epochs, and after the last (default: %(default)s; 1 as the original)")
     add("--eval-split", choices=("test", "train"), default="test",
         help="split the evaluation runs on (train: measure memorisation, no augmentation); default: test")
     add("--max-eval-images", type=int, default=None, help="evaluate on the first N images only (default: all)")
@@ -191,15 +125,15 @@ def build_parser():
     add("--no-evaluation", dest="evaluation", action="store_false", help="no evaluation during training")
     add("--compute-val-loss", action="store_true", help="also compute the loss on the test split each epoch")
     add("--score-threshold", type=float, default=DEFAULT_SCORE_THRESHOLD,
-        help="detection score threshold of the prediction model (default: 0.5)")
+        help="detection score threshold of the prediction model (default: %(default)s)")
     add("--validation-image-save-path", default=None,
         help="save test images with ground-truth and predicted cuboids here at each evaluation")
     add("--no-color-augmentation", action="store_true", help="no colour-space augmentation")
     add("--no-6dof-augmentation", action="store_true", help="no 6D (rotation and scale) augmentation")
     add("--multiprocessing", action="store_true", help="load batches in worker processes instead of threads")
     add("--workers", type=int, default=DEFAULT_WORKERS,
-        help="parallel batch loaders (keras PyDataset workers; 1 loads in the training thread); default: 4")
-    add("--max-queue-size", type=int, default=DEFAULT_MAX_QUEUE_SIZE, help="prepared batches kept ready (default: 10)")
+        help="parallel batch loaders (keras PyDataset workers; 1 loads in the training thread); default: %(default)s")
+    add("--max-queue-size", type=int, default=DEFAULT_MAX_QUEUE_SIZE, help="prepared batches kept ready (default: %(default)s)")
     add("--seed", type=int, default=None,
         help="seed for weights, shuffling and augmentation: runs with the same seed are identical on CPU "
              "(default: a random seed, printed)")
@@ -215,6 +149,7 @@ def build_parser():
              "tests and debugging")
     add("--verbose", type=int, default=1, choices=(0, 1, 2), help="Keras progress output (default: 1, a bar)")
     generators.add_dataset_subparsers(parser)
+    validate_recipes(parser)
     return parser
 
 
@@ -250,47 +185,6 @@ def _check_args(parser, args):
 
 
 # --------------------------------------------------------------------------- set-up
-
-
-def make_strategy(name):
-    """The tf.distribute strategy for ``--strategy``.
-
-    Args:
-        name (str): one of ``STRATEGIES``.
-
-    Returns:
-        tf.distribute.Strategy: the strategy (the default one for ``default``).
-    """
-    import tensorflow as tf
-
-    if name == "default":
-        return tf.distribute.get_strategy()
-    if name == "mirrored":
-        gpus = tf.config.list_logical_devices("GPU")
-        devices = [device.name for device in (gpus or tf.config.list_logical_devices("CPU"))]
-        return tf.distribute.MirroredStrategy(devices=devices)
-    if "TF_CONFIG" not in os.environ:
-        raise SystemExit("--strategy multi-worker needs TF_CONFIG (cluster and task) in the environment")
-    return tf.distribute.MultiWorkerMirroredStrategy()
-
-
-def is_chief(strategy):
-    """Whether this process writes files: always, except non-chief multi-worker tasks.
-
-    Under MultiWorkerMirroredStrategy every worker runs every callback that takes part in a
-    collective or in a decision the workers must share (evaluation: ``predict_on_batch`` gathers
-    across workers; the NaN guard, the time budget, the learning-rate schedules), but only the
-    chief writes checkpoints, state, CSV, TensorBoard events and images. The other workers need no
-    temporary folder (TensorFlow's convention for ``tf.train.Checkpoint``): ``.weights.h5`` files
-    are written from each variable's local copy, without a collective.
-    """
-    resolver = getattr(strategy, "cluster_resolver", None)
-    if resolver is None or not getattr(resolver, "task_type", None):
-        return True
-    cluster = resolver.cluster_spec().as_dict()
-    if resolver.task_type == "chief":
-        return True
-    return resolver.task_type == "worker" and resolver.task_id == 0 and "chief" not in cluster
 
 
 def _seed_everything(args):
@@ -366,11 +260,11 @@ def _uses_original_wiring(args):
     import convert_weights
 
     if args.resume:
-        info_path = os.path.join(args.resume, training.TRAINING_INFO_FILENAME)
-        if os.path.isfile(info_path):
-            with open(info_path, encoding="utf-8") as file:
-                return bool(json.load(file).get("original_bifpn_outputs", False))
-        return False
+        info_path = os.path.join(args.resume, run_config.FILENAME)
+        try:
+            return os.path.isfile(info_path) and run_config.RunConfig.read(info_path).original_bifpn_outputs
+        except run_config.RunConfigError as error:
+            raise SystemExit(f"--resume {args.resume}: {error}") from error
     weights = args.weights
     if weights in (None, "imagenet") or not convert_weights.is_original_weights_file(weights):
         return False
@@ -408,39 +302,47 @@ def compile_model(training_model, generator, args):
 
 
 def input_size_of(args):
-    """The network input size this run uses."""
-    if args.input_size is not None:
-        return int(args.input_size)
-    import model as model_lib
+    """The network input size this run uses (``run_config.resolve_input_size``)."""
+    return run_config.resolve_input_size(args.phi, args.input_size)
 
-    return model_lib.PHI_PARAMETERS[args.phi].input_size
+
+def check_input_sizes(training_model, *data_generators):
+    """The generators prepare images for the model's input: a mismatch is a bug, caught before training."""
+    model_size = int(training_model.inputs[0].shape[1])
+    for generator in data_generators:
+        if generator.input_size != model_size:
+            raise SystemExit(f"internal error: the data is prepared at {generator.input_size} px for a model "
+                             f"built at {model_size} px")  # fmt: skip
 
 
 def write_training_info(args, generator, snapshot_path, monitor):
-    """The JSON inference.py and evaluate.py read next to the checkpoints."""
-    info = {
-        "phi": args.phi,
-        "input_size": input_size_of(args),
-        "num_classes": generator.num_classes(),
-        "class_names": list(generator.class_names),
-        "object_ids": [int(i) for i in generator.object_ids],
-        "symmetric": [bool(flag) for flag in generator.symmetric_flags()],
-        "diameters": [float(generator.diameters[label]) for label in range(generator.num_classes())],
-        "models_info_path": _models_info_path(args, generator),
-        "translation_scale": float(generator.translation_scale),
-        "score_threshold": args.score_threshold,
-        "dataset_type": args.dataset_type,
-        "dataset_path": os.path.abspath(_dataset_path(args)),
-        "object_id": getattr(args, "object_id", None),
-        "monitor": monitor,
-        "best_checkpoint": best_checkpoint_name(args, monitor),
-        "last_checkpoint": training.LAST_WEIGHTS_FILENAME,
-        "recipe": args.recipe,
-        "original_bifpn_outputs": bool(getattr(args, "original_bifpn_outputs", False)),
-        "conventions": "original",
-    }
-    training.write_json_atomic(os.path.join(snapshot_path, training.TRAINING_INFO_FILENAME), info)
-    return info
+    """The run configuration (``training_info.json``) every command reads next to the checkpoints.
+
+    Returns:
+        run_config.RunConfig: what was written.
+    """
+    config = run_config.RunConfig(
+        phi=args.phi,
+        input_size=input_size_of(args),
+        num_classes=generator.num_classes(),
+        class_names=list(generator.class_names),
+        object_ids=[int(i) for i in generator.object_ids],
+        symmetric=[bool(flag) for flag in generator.symmetric_flags()],
+        diameters=[float(generator.diameters[label]) for label in range(generator.num_classes())],
+        models_info_path=_models_info_path(args, generator),
+        translation_scale=float(generator.translation_scale),
+        score_threshold=float(args.score_threshold),
+        dataset_type=args.dataset_type,
+        dataset_path=os.path.abspath(_dataset_path(args)),
+        object_id=getattr(args, "object_id", None),
+        monitor=monitor,
+        best_checkpoint=best_checkpoint_name(args, monitor),
+        last_checkpoint=training.LAST_WEIGHTS_FILENAME,
+        recipe=args.recipe,
+        original_bifpn_outputs=bool(getattr(args, "original_bifpn_outputs", False)),
+    )
+    config.write(os.path.join(snapshot_path, run_config.FILENAME))
+    return config
 
 
 def _models_info_path(args, generator):
@@ -529,65 +431,6 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
     return callbacks, guard
 
 
-def _epoch_dataset(generator, start_batch, workers, use_multiprocessing, max_queue_size):
-    """An endless PyDataset streaming ``generator``'s images pass after pass.
-
-    Keras 3 stops an epoch when a finite dataset runs out, but the original's epoch (``--steps``)
-    spans several passes over the images. Sample k of the stream is image ``order_p[k mod N]`` of
-    pass p = k // N, where ``order_p`` is a permutation drawn from (seed, p), and its augmentation
-    stream comes from (seed, p, image): every batch is a pure function of its index, so parallel
-    workers and resumed runs (``start_batch``) see exactly the batches an uninterrupted run would.
-    Batches are always full (they run on into the next pass), which a distribution strategy
-    needs to give every replica a share.
-    """
-    import keras
-
-    from generators.common import TARGET_KEYS
-
-    class _EpochDataset(keras.utils.PyDataset):
-        def __init__(self):
-            super().__init__(workers=workers, use_multiprocessing=use_multiprocessing, max_queue_size=max_queue_size)
-            self.generator = generator
-            self.start_batch = int(start_batch)
-
-        @property
-        def num_batches(self):
-            return None
-
-        def __len__(self):
-            # Only for code that insists on a length; the dataset is endless (num_batches None).
-            return len(self.generator)
-
-        def sample_indices(self, index):
-            """(pass, image index) of every sample of batch ``index``."""
-            size, batch_size = self.generator.size(), self.generator.batch_size
-            first = (self.start_batch + int(index)) * batch_size
-            samples = []
-            for position in range(first, first + batch_size):
-                pass_index, offset = divmod(position, size)
-                samples.append((pass_index, int(self._order(pass_index)[offset])))
-            return samples
-
-        def _order(self, pass_index):
-            if not self.generator.shuffle:
-                return np.arange(self.generator.size())
-            return np.random.default_rng([self.generator.seed, pass_index]).permutation(self.generator.size())
-
-        def __getitem__(self, index):
-            samples = [
-                self.generator.load_sample(image, rng=self.generator.sample_rng(image, epoch=pass_index))
-                for pass_index, image in self.sample_indices(index)
-            ]
-            inputs = {
-                "image": np.stack([sample["image"] for sample in samples]),
-                "camera_parameters": np.stack([sample["camera_parameters"] for sample in samples]),
-            }
-            targets = {key: np.stack([sample["targets"][key] for sample in samples]) for key in TARGET_KEYS}
-            return inputs, targets
-
-    return _EpochDataset()
-
-
 # --------------------------------------------------------------------------- main
 
 
@@ -621,12 +464,12 @@ def main(argv=None):
         training.check_writable_dir(args.validation_image_save_path, "--validation-image-save-path")
     resume_state = training.read_training_state(args.resume) if args.resume else None
 
-    strategy = make_strategy(args.strategy)
+    strategy = training.make_strategy(args.strategy)
     if args.batch_size % strategy.num_replicas_in_sync:
         # tf.distribute splits each batch over the replicas (of every worker): some would get none.
         raise SystemExit(f"--batch-size {args.batch_size} is the global batch of --strategy {args.strategy}; it "
                          f"must be a multiple of its {strategy.num_replicas_in_sync} replicas")
-    chief = is_chief(strategy)
+    chief = training.is_chief(strategy)
     _seed_everything(args)
 
     print("Creating the generators...")
@@ -639,8 +482,9 @@ def main(argv=None):
     with strategy.scope():
         training_model, prediction_model = build_models(args, train_generator.num_classes())
         if args.strategy == "multi-worker":
-            training_model = multi_worker_model(training_model)
+            training_model = training.multi_worker_model(training_model)
         compile_model(training_model, train_generator, args)
+    check_input_sizes(training_model, train_generator, evaluation_generator)
     initial_epoch = 0
     if args.resume:
         resume_state = training.restore_last_checkpoint(training_model, args.resume)
@@ -653,7 +497,9 @@ def main(argv=None):
     callbacks, guard = create_callbacks(
         args, training_model, prediction_model, evaluation_generator, monitor, chief, resume_state
     )
-    dataset = _epoch_dataset(
+    from generators.epoch import EpochDataset
+
+    dataset = EpochDataset(
         train_generator, initial_epoch * args.steps, args.workers, args.multiprocessing, args.max_queue_size
     )
     validation_data = None
@@ -672,57 +518,6 @@ def main(argv=None):
     if guard.diverged:
         raise training.TrainingDivergedError(guard.message)
     return history
-
-
-def multi_worker_model(training_model):
-    """The training model re-wrapped for ``MultiWorkerMirroredStrategy`` (same layers and weights).
-
-    Keras 3.16's ``fit`` fails under MultiWorkerMirroredStrategy in two places, for any model:
-
-    - after each step it reduces the step's metrics across workers with
-      ``strategy.reduce("MEAN", value, axis=0)``, which fails on scalars ("Invalid reduction
-      dimension 0 for input with 0 dimensions"; tensorflow/tensorflow#72388). ``train_step`` and
-      ``test_step`` here give every metric a leading axis of length 1 (public API), so that the
-      reduction averages the workers' values and every worker logs the same numbers: the NaN guard
-      and the learning-rate schedulers then take the same decisions everywhere, as they must (a
-      worker that stops alone leaves the others waiting in a collective).
-    - before the first step it builds the compiled losses and metrics from the first distributed
-      batch, which it first averages across workers with ``strategy.reduce``; that call does not
-      accept nested (dict) values under this strategy ("Attempt to convert a value ({'image':
-      PerReplica ...})"). Only the shapes matter there, so :meth:`_maybe_symbolic_build` builds
-      from this worker's own part of the batch instead. Keras has no public hook for this step
-      (``Model.build`` does not build the compiled losses and metrics), hence the override of a
-      private method; it keeps Keras' own code path and only changes where the sample batch comes
-      from.
-
-    The layers are shared with ``training_model``, so weight files are interchangeable with it.
-    Call inside ``strategy.scope()``, before ``compile``.
-    """
-    import keras
-    import tensorflow as tf
-
-    class MultiWorkerTrainingModel(keras.Model):
-        def train_step(self, data):
-            return tf.nest.map_structure(_with_worker_axis, super().train_step(data))
-
-        def test_step(self, data):
-            return tf.nest.map_structure(_with_worker_axis, super().test_step(data))
-
-        def _maybe_symbolic_build(self, iterator=None, data_batch=None):
-            if iterator is not None and data_batch is None:
-                local = self.distribute_strategy.experimental_local_results
-                for _, _, batches in iterator:
-                    data_batch = tf.nest.map_structure(lambda value: local(value)[0], next(batches))
-                    break
-            super()._maybe_symbolic_build(data_batch=data_batch)
-
-    return MultiWorkerTrainingModel(training_model.input, training_model.output, name=training_model.name)
-
-
-def _with_worker_axis(value):
-    import tensorflow as tf
-
-    return tf.expand_dims(value, 0)
 
 
 def create_validation_dataset(args):

@@ -1,5 +1,9 @@
 """BOP19 results files and their scoring against a BOP split: AR_VSD, AR_MSSD, AR_MSPD and AR.
 
+(Over 600 lines on purpose: the split reader, the CSV reader/writer and the scorer share the
+``Estimate``/``BopImage`` records and the checks that tie a line to the split; the three sections
+below keep them apart, and the pure per-pose errors live in ``eval/bop_metrics.py``.)
+
 The results file is the BOP Challenge 2019 CSV (``docs/bop_challenge_2019.md`` of bop_toolkit)::
 
     scene_id,im_id,obj_id,score,R,t,time

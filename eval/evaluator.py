@@ -171,16 +171,17 @@ _MISS = {"add": np.inf, "adds": np.inf, "proj2d": np.inf, "te": np.inf, "re": np
 
 
 def _valid_detections(prediction):
-    """Drops padded (label -1) entries of one image's prediction record."""
-    labels = np.asarray(prediction["labels"]).reshape(-1).astype(np.int64)
-    keep = labels >= 0
-    return {
-        "boxes": np.asarray(prediction["boxes"], dtype=np.float64).reshape(-1, 4)[keep],
-        "scores": np.asarray(prediction["scores"], dtype=np.float64).reshape(-1)[keep],
-        "labels": labels[keep],
-        "rotations": np.asarray(prediction["rotations"], dtype=np.float64).reshape(-1, 3)[keep],
-        "translations": np.asarray(prediction["translations"], dtype=np.float64).reshape(-1, 3)[keep],
+    """One image's prediction record in float64 with its padded (label -1) entries dropped."""
+    import runtime
+
+    record = {
+        "boxes": np.asarray(prediction["boxes"], dtype=np.float64).reshape(-1, 4),
+        "scores": np.asarray(prediction["scores"], dtype=np.float64).reshape(-1),
+        "labels": np.asarray(prediction["labels"]).reshape(-1).astype(np.int64),
+        "rotations": np.asarray(prediction["rotations"], dtype=np.float64).reshape(-1, 3),
+        "translations": np.asarray(prediction["translations"], dtype=np.float64).reshape(-1, 3),
     }
+    return runtime.kept_detections({name: value[None] for name, value in record.items()})
 
 
 def collect_instance_errors(predictions, ground_truths, objects):

@@ -24,9 +24,9 @@ import os
 
 import numpy as np
 
-from generators.common import (
+from generators.common import Generator
+from generators.files import (
     DatasetError,
-    Generator,
     catalog_names,
     catalog_symmetric,
     parse_camera_matrix,

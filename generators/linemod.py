@@ -20,10 +20,10 @@ import os
 
 import numpy as np
 
-from generators.common import (
+from generators.common import Generator
+from generators.files import (
     LINEMOD_SYMMETRIC_OBJECTS,
     DatasetError,
-    Generator,
     catalog_names,
     catalog_symmetric,
     linemod_name,

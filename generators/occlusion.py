@@ -23,7 +23,7 @@ Example:
 import os
 import warnings
 
-from generators.common import (
+from generators.files import (
     LINEMOD_SYMMETRIC_OBJECTS,
     DatasetError,
     catalog_names,

@@ -5,6 +5,7 @@ import pathlib
 import numpy as np
 from tqdm import tqdm
 
+from geometry import LINEMOD_CAMERA_MATRIX, LINEMOD_IMAGE_SIZE
 from synthesis.meshes import make_objects
 from synthesis.scenes import _Backgrounds, _scene_record, render_scene
 from synthesis.user_models import check_models_fit, load_user_objects
@@ -13,9 +14,9 @@ from synthesis.writers import OCCLUSION_FOLDER, BopWriter, LinemodWriter
 LAYOUTS = ("linemod", "occlusion", "bop")
 LIGHTING_MODES = ("standard", "varied")
 
-# Linemod's camera (Hinterstoisser et al. 2012), for 640x480 images.
-LINEMOD_CAMERA = (572.4114, 573.57043, 325.2611, 242.04899)
-LINEMOD_IMAGE_SIZE = (640, 480)
+# Linemod's camera as (fx, fy, cx, cy), for its 640x480 images (geometry.LINEMOD_CAMERA_MATRIX).
+LINEMOD_CAMERA = tuple(float(value) for value in (
+    LINEMOD_CAMERA_MATRIX[0, 0], LINEMOD_CAMERA_MATRIX[1, 1], LINEMOD_CAMERA_MATRIX[0, 2], LINEMOD_CAMERA_MATRIX[1, 2]))
 
 
 def camera_matrix_for(width, height, camera=None):

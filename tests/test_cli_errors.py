@@ -132,3 +132,22 @@ def test_synthesize_refuses_an_unrelated_folder_and_replaces_its_own(files, tmp_
                                 timeout=300, check=False)  # fmt: skip
         assert result.returncode == 0, result.stderr
     assert (out / "models").is_dir() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize("module", ["synthesize", "train", "evaluate", "inference", "export", "benchmark",
+                                    "debug", "convert_weights"])  # fmt: skip
+def test_help_states_each_default_once(module, capsys):
+    """Every option's help says its default at most once (a hand-written and a formatter default
+    would both show)."""
+    import importlib
+    import re
+
+    command = importlib.import_module(module)
+    with pytest.raises(SystemExit) as exit_info:
+        command.main(["--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    options = re.split(r"\n  (?=-)", text.split("options:", 1)[1])
+    for option in options:
+        flat = " ".join(option.split())
+        assert len(re.findall(r"\bdefault\s*:", flat)) <= 1, flat

@@ -24,8 +24,8 @@ import json, sys
 import tensorflow as tf
 cpu = tf.config.list_physical_devices("CPU")[0]
 tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
-import train
-strategy = train.make_strategy("mirrored")
+import train, training
+strategy = training.make_strategy("mirrored")
 print("REPLICAS", strategy.num_replicas_in_sync, flush=True)
 history = train.main(json.loads(sys.argv[1]))
 print("LOSSES", json.dumps(history.history["loss"]), flush=True)

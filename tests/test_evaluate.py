@@ -121,7 +121,7 @@ def test_output_of_another_program_is_refused_before_the_evaluation_and_replaced
 def calibrated(checkpoint, tmp_path_factory):
     """A fresh φ=0 model for the checkpoint's 2 objects, batch norm calibrated on a test image so that
     its scores differ between anchors (a 1-step model scores every anchor alike), saved as train.py would."""
-    import benchmark
+    import benchmarking
     import inference
     import model as model_lib
     from generators.occlusion import OcclusionGenerator
@@ -130,7 +130,7 @@ def calibrated(checkpoint, tmp_path_factory):
     reader = OcclusionGenerator(root, train=False, input_size=128)
     training_model, _ = model_lib.build_EfficientPose(0, 2, input_size=128, score_threshold=0.0)
     image, camera = inference.prepare_inputs(reader.load_image(0), reader.load_camera_matrix(0), 128, 1000.0)
-    benchmark.calibrate_batch_norm(training_model, image, camera)
+    benchmarking.calibrate_batch_norm(training_model, image, camera)
     # Random heads saturate the sigmoid on these flat synthetic images (every score 1.0): shrink the
     # class head's logits so that scores spread and a stable threshold exists.
     head = training_model.get_layer("class_net_predict")
@@ -146,7 +146,7 @@ def calibrated(checkpoint, tmp_path_factory):
 def stable_threshold(calibrated):
     """A score threshold in the widest gap of the Keras model's best scores on the test images, so
     that float noise between runtimes cannot change which detections pass (as the export tests do)."""
-    import benchmark
+    import benchmarking
     import runtime
     from generators.occlusion import OcclusionGenerator
 
@@ -155,9 +155,9 @@ def stable_threshold(calibrated):
     predictor = runtime.load_predictor(str(weights), score_threshold=0.0)
     predictions, _ = evaluator.predict_reader(predictor, reader, 128, reader.translation_scale, progress=False)
     scores = np.sort(np.concatenate([p["scores"][p["scores"] >= 0] for p in predictions]))[::-1]
-    count, gap = benchmark.widest_gap_count(scores, 40)
+    count, gap = benchmarking.widest_gap_count(scores, 40)
     assert gap > 1e-4
-    return benchmark.threshold_for_count(scores, count)
+    return benchmarking.threshold_for_count(scores, count)
 
 
 @pytest.fixture(scope="module")
@@ -185,13 +185,21 @@ def _evaluate(weights, root, threshold, *extra):
                           "occlusion", root])  # fmt: skip
 
 
+# The accuracy metrics of the same detections (f32 parity: every pass/fail decision agrees); their
+# mean errors differ by another runtime's float noise only.
+SAME_TO_1E6 = (*evaluator.ACCURACY_KEYS, evaluator.AP_KEY)
+SAME_TO_FLOAT_NOISE = (evaluator.TRANSLATION_MEAN_KEY, evaluator.ROTATION_MEAN_KEY)
+
+
 def _assert_same_results(reference, candidate):
     assert reference["per_object"].keys() == candidate["per_object"].keys()
     for label, summary in reference["per_object"].items():
         other = candidate["per_object"][label]
         assert other["num_detected"] == summary["num_detected"]
-        np.testing.assert_allclose(other["ADD(-S)"], summary["ADD(-S)"], atol=0.005)
-        np.testing.assert_allclose(other["AP"], summary["AP"], atol=1e-4)
+        for key in SAME_TO_1E6:
+            np.testing.assert_allclose(other[key], summary[key], atol=1e-6, err_msg=f"{label} {key}")
+        for key in SAME_TO_FLOAT_NOISE:
+            np.testing.assert_allclose(other[key], summary[key], rtol=1e-4, atol=1e-4, err_msg=f"{label} {key}")
         for kind in ("add", "adds", "mixed"):
             expected = np.asarray(reference["distances"][label][kind])
             actual = np.asarray(candidate["distances"][label][kind])
@@ -202,7 +210,7 @@ def _assert_same_results(reference, candidate):
 
 @pytest.mark.parametrize("export_format", [
     "saved_model",
-    pytest.param("onnx", marks=pytest.mark.large),
+    "onnx",
     pytest.param("openvino", marks=pytest.mark.large),
     pytest.param("tflite", marks=pytest.mark.large),
 ])  # fmt: skip

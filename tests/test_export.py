@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-import benchmark
+import benchmarking
 import export
 import inference
 import model as model_lib
@@ -27,11 +27,11 @@ def calibrated(tmp_path_factory):
     training_model, prediction_model = model_lib.build_EfficientPose(
         0, NUM_CLASSES, input_size=INPUT_SIZE, score_threshold=0.0
     )
-    image_rgb = benchmark.benchmark_image(seed=3)
-    image, camera = inference.prepare_inputs(image_rgb, benchmark.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
-    controlled = benchmark.CountControlledModel(training_model, prediction_model, image, camera)
-    count, gap = benchmark.widest_gap_count(controlled.kept_scores, 8)
-    threshold = benchmark.threshold_for_count(controlled.kept_scores, count)
+    image_rgb = benchmarking.benchmark_image(seed=3)
+    image, camera = inference.prepare_inputs(image_rgb, benchmarking.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
+    controlled = benchmarking.CountControlledModel(training_model, prediction_model, image, camera)
+    count, gap = benchmarking.widest_gap_count(controlled.kept_scores, 8)
+    threshold = benchmarking.threshold_for_count(controlled.kept_scores, count)
     runtime.set_score_threshold(prediction_model, threshold)
     reference = runtime.KerasPredictor(prediction_model).predict(image, camera)
     assert int((reference["labels"][0] >= 0).sum()) == count

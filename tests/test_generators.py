@@ -16,12 +16,8 @@ from scipy.spatial import cKDTree
 
 import synthesize
 from generators.bop import BOPGenerator
-from generators.common import (
-    DatasetError,
-    Generator,
-    camera_parameters_vector,
-    preprocess_image,
-)
+from generators.common import Generator, camera_parameters_vector, preprocess_image
+from generators.files import DatasetError
 from generators.linemod import LinemodGenerator
 from generators.object_models import load_ply
 from generators.occlusion import OcclusionGenerator

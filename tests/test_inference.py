@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-import benchmark
+import benchmarking
 import inference
 import model as model_lib
 import runtime
@@ -43,9 +43,9 @@ def fresh_model(lmo_sample, tmp_path_factory):
         0, len(OBJECT_IDS), input_size=INPUT_SIZE, score_threshold=0.0
     )
     image_rgb = cv2.cvtColor(cv2.imread(str(_linemod_dir(lmo_sample) / "rgb" / "0003.png")), cv2.COLOR_BGR2RGB)
-    image, camera = inference.prepare_inputs(image_rgb, benchmark.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
-    controlled = benchmark.CountControlledModel(training_model, prediction_model, image, camera)
-    threshold = benchmark.threshold_for_count(controlled.kept_scores, KEPT_ON_CALIBRATION_IMAGE)
+    image, camera = inference.prepare_inputs(image_rgb, benchmarking.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
+    controlled = benchmarking.CountControlledModel(training_model, prediction_model, image, camera)
+    threshold = benchmarking.threshold_for_count(controlled.kept_scores, KEPT_ON_CALIBRATION_IMAGE)
     runtime.set_score_threshold(prediction_model, threshold)
     keras_path = folder / "prediction.keras"
     prediction_model.save(keras_path)
@@ -110,7 +110,7 @@ def test_linemod_layout_with_keras_model(fresh_model, lmo_sample, tmp_path):
         assert (np.abs(annotated.astype(int) - original).max() > 0) == (record["num_detections"] > 0)
     calibration = next(r for r in records if pathlib.Path(r["image"]).name == "0003.png")
     assert calibration["num_detections"] == KEPT_ON_CALIBRATION_IMAGE
-    np.testing.assert_allclose(calibration["camera_matrix"], benchmark.LINEMOD_CAMERA, atol=1e-6)
+    np.testing.assert_allclose(calibration["camera_matrix"], benchmarking.LINEMOD_CAMERA, atol=1e-6)
 
 
 def test_bop_layout_with_weights_and_training_info(fresh_model, lmo_sample, tmp_path, capsys):
@@ -174,9 +174,9 @@ def test_missing_camera_fails_before_the_run(lmo_sample, tmp_path):
 
 def test_camera_sources(lmo_sample):
     K = inference.parse_camera_argument("572.4114,573.57043,325.2611,242.04899")
-    np.testing.assert_allclose(K, benchmark.LINEMOD_CAMERA)
+    np.testing.assert_allclose(K, benchmarking.LINEMOD_CAMERA)
     single = inference.load_camera_file(str(lmo_sample / "bop" / "camera.json"))
-    np.testing.assert_allclose(single.camera_for(None, "any"), benchmark.LINEMOD_CAMERA)
+    np.testing.assert_allclose(single.camera_for(None, "any"), benchmarking.LINEMOD_CAMERA)
     per_image = inference.load_camera_file(str(_linemod_dir(lmo_sample) / "info.yml"))
     assert sorted(per_image.per_image)[:3] == [3, 61, 102]
     assert inference.image_id_from_name("rgb/000770.png") == 770
@@ -233,10 +233,10 @@ def test_drawn_cuboid_matches_cv2_project_points(lmo_sample):
 
 def test_prepare_inputs_is_the_training_preprocessing():
     image = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
-    batch, camera = inference.prepare_inputs(image, benchmark.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
+    batch, camera = inference.prepare_inputs(image, benchmarking.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
     expected, scale = preprocess_image(image, INPUT_SIZE)
     np.testing.assert_array_equal(batch[0], expected)
-    np.testing.assert_array_equal(camera[0], camera_parameters_vector(benchmark.LINEMOD_CAMERA, scale, 1000.0))
+    np.testing.assert_array_equal(camera[0], camera_parameters_vector(benchmarking.LINEMOD_CAMERA, scale, 1000.0))
     assert scale == pytest.approx(INPUT_SIZE / 640)
 
 
@@ -250,3 +250,27 @@ def test_wrong_phi_or_class_count_is_refused_not_half_loaded(fresh_model, lmo_sa
                         str(_linemod_dir(lmo_sample) / "rgb"), "--camera", "572.4114,573.57043,325.2611,242.04899",
                         "--output", str(tmp_path / "out"), "--no-progress"])  # fmt: skip
     assert not (tmp_path / "out").exists()
+
+
+def test_fixed_batch_predictor_keeps_the_free_batch_detections(fresh_model, lmo_sample):
+    """inference.py's Keras path traces the batch fixed (per-image NMS op); a free batch runs the padded
+    batched NMS: the same detections and values, for a batch of three real images."""
+    prediction_model = model_lib.fold_batch_normalization(runtime.load_keras_model(str(fresh_model["keras"])))
+    rgb_dir = _linemod_dir(lmo_sample) / "rgb"
+    images = [cv2.cvtColor(cv2.imread(str(rgb_dir / name)), cv2.COLOR_BGR2RGB) for name in ("0003.png", "0061.png", "0102.png")]
+    prepared = [inference.prepare_inputs(image, benchmarking.LINEMOD_CAMERA, INPUT_SIZE, 1000.0) for image in images]
+    batch, cameras = (np.concatenate(parts) for parts in zip(*prepared))
+    fixed = runtime.KerasPredictor(prediction_model, fold_batch_norm=False)
+    free = runtime.KerasPredictor(prediction_model, fold_batch_norm=False, fixed_batch=False)
+    expected, got = free.predict(batch, cameras), fixed.predict(batch, cameras)
+    kept = (got["labels"] >= 0).sum(axis=1)
+    assert kept[0] == KEPT_ON_CALIBRATION_IMAGE and kept.max() < got["labels"].shape[1]  # below the detection cap
+    np.testing.assert_array_equal(got["labels"], expected["labels"])
+    for name in ("boxes", "scores", "rotations", "translations"):
+        np.testing.assert_allclose(got[name], expected[name], rtol=1e-5, atol=1e-4)
+    # What makes the two differ in speed: the free trace holds the padded NMS's While loop.
+    fixed_ops, free_ops = ({op.type for op in predictor.function_for(3).get_concrete_function().graph.get_operations()}
+                           for predictor in (fixed, free))
+    assert "NonMaxSuppressionV4" in fixed_ops and not {"While", "StatelessWhile"} & fixed_ops
+    assert {"While", "StatelessWhile"} & free_ops
+    assert list(fixed._functions) == [3] and list(free._functions) == [None]

@@ -8,6 +8,7 @@ import os
 import numpy as np
 import pytest
 
+import recipes
 import synthesize
 import train
 import training
@@ -122,9 +123,9 @@ def test_recipe_sets_defaults_and_explicit_options_win(datasets):
     root = datasets["occlusion"]
     paper = train.parse_args(["occlusion", root])
     assert (paper.lr, paper.batch_size, paper.epochs, paper.steps) == (1e-4, 1, 500, 1790)
-    assert not paper.no_freeze_bn and paper.loss_weights == train.DEFAULT_LOSS_WEIGHTS
+    assert not paper.no_freeze_bn and paper.loss_weights == recipes.LOSS_WEIGHTS
     demo = train.parse_args(["--recipe", "cpu-demo", "occlusion", root])
-    for key, value in train.RECIPES["cpu-demo"].items():
+    for key, value in recipes.RECIPES["cpu-demo"].items():
         assert getattr(demo, key) == value, key
     overridden = train.parse_args(["--recipe", "cpu-demo", "--lr", "5e-5", "occlusion", root])
     assert overridden.lr == 5e-5
@@ -140,13 +141,14 @@ def test_help_names_the_recipes(capsys):
 def test_epoch_dataset_batches_are_a_function_of_the_step(datasets):
     """Workers and resumed runs must see the batches an uninterrupted run sees."""
     import generators
+    from generators.epoch import EpochDataset
 
     args = train.parse_args(["--input-size", INPUT_SIZE, "occlusion", datasets["occlusion"]])
     generator = generators.create_generator(args, train=True, input_size=128, seed=11)
     size = generator.size()
     assert size == 2
-    dataset = train._epoch_dataset(generator, 0, 1, False, 10)
-    resumed = train._epoch_dataset(generator, 3, 1, False, 10)
+    dataset = EpochDataset(generator, 0, 1, False, 10)
+    resumed = EpochDataset(generator, 3, 1, False, 10)
     # Step 3 of the first run is step 0 of a run resumed at step 3: same pass, same image.
     np.testing.assert_array_equal(dataset[3][0]["image"], resumed[0][0]["image"])
     samples = [dataset.sample_indices(step)[0] for step in range(3 * size)]
@@ -155,7 +157,7 @@ def test_epoch_dataset_batches_are_a_function_of_the_step(datasets):
         assert sorted(image for p, image in samples if p == pass_index) == list(range(size))
     # A batch larger than what is left of a pass runs on into the next one: always full.
     generator.batch_size = 3
-    assert train._epoch_dataset(generator, 0, 1, False, 10).sample_indices(0)[2][0] == 1
+    assert EpochDataset(generator, 0, 1, False, 10).sample_indices(0)[2][0] == 1
 
 
 def test_warmup_then_cosine_schedule_values():

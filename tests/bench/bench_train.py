@@ -73,7 +73,9 @@ class StepTimer:
 
 
 def _first_batches(train, generator, count):
-    loader = train._epoch_dataset(generator, 0, 1, False, 10)
+    from generators.epoch import EpochDataset
+
+    loader = EpochDataset(generator, 0, 1, False, 10)
     return [loader[index] for index in range(count)]
 
 
@@ -100,6 +102,7 @@ def _cached_dataset(batches):
 def main(argv=None):
     args = parse_args(argv)
     import train
+    from generators.epoch import EpochDataset
 
     root = os.path.join(args.out, "dataset")
     if not os.path.isdir(os.path.join(root, "data")):
@@ -138,7 +141,7 @@ def main(argv=None):
         training_model.fit(cached, steps_per_epoch=steps_per_round + 1, epochs=1, verbose=0,
                            callbacks=[timer.callback], shuffle=False)
         cached_ms.extend(timer.intervals_ms(skip=0))
-        threaded = train._epoch_dataset(generator, round_index * (steps_per_round + 1), args.workers, False, 10)
+        threaded = EpochDataset(generator, round_index * (steps_per_round + 1), args.workers, False, 10)
         timer = StepTimer()
         training_model.fit(threaded, steps_per_epoch=steps_per_round + 1, epochs=1, verbose=0,
                            callbacks=[timer.callback], shuffle=False)
