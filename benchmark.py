@@ -1,4 +1,4 @@
-"""Runtime analysis in the layout of the paper's Table 5 and Figure 1, on the machine it runs on.
+"""Runtime analysis in the layout of the paper's Table 5 and Figure 1, and every runtime side by side.
 
 For EfficientPose and the vanilla EfficientDet built by the same code
 (``build_EfficientPose(..., pose_heads=False)``) it times, per image:
@@ -6,35 +6,31 @@ For EfficientPose and the vanilla EfficientDet built by the same code
 - preprocessing: ``inference.prepare_inputs`` (training's resize + pad and the camera vector) on a
   decoded 640x480 RGB image (decoding the file is not timed);
 - network: ``Predictor.predict`` (backbone, BiFPN, heads and the in-graph NMS);
-- end to end: preprocessing + network + decoding the kept detections into poses
-  (``inference.valid_detections`` and the rotation matrices), i.e. image in, poses out.
+- end to end: preprocessing + network + decoding the kept detections into poses, i.e. image in,
+  poses out. This is ``inference.timed_prediction``, the path inference.py times.
 
-It reports the median with min and max over ``--runs`` timed runs after ``--warmup`` untimed ones,
-for single-object (1) and multi-object (8, Linemod-Occlusion's count) images, and the end-to-end
-time against the number of objects 1..8 (PNG plot and JSON).
+Every configuration is timed in one interleaved (round-robin) run with the same thread settings:
+each backend (``--backend``) at each precision (``--precision``: f32, OpenVINO's bf16, int8 from
+export.py's quantisation), at batch 1 and, for offline processing, at ``--throughput-batch``
+images per call (images/s). The Keras model also runs as built and with a free batch dimension,
+beside the folded, fixed-batch model that inference.py runs. The report gives the median, min and
+max over ``--runs`` timed runs after ``--warmup`` untimed ones, the thread settings each runtime
+reports it used, Table 5 (1 and 8 objects, with and without the pose heads), the end-to-end time
+against the number of objects (1..8), and two charts.
 
-**How the object count is controlled.** A randomly initialised network has no real objects to
-find, so the count is set through the score threshold: (1) the batch-norm statistics are
-calibrated on the benchmark image and its flips (:func:`calibrate_batch_norm`; an untrained
-EfficientNet in inference mode shrinks activations to ~1e-10 and every score equals the class
-prior, so there is nothing to rank); (2) the prediction model runs once with threshold 0 and NMS returns its kept
-scores s_1 > s_2 > ...; (3) for k objects the threshold is set to (s_k + s_(k+1)) / 2. Greedy NMS
-keeps a box depending only on higher-scored boxes, so exactly the same k detections survive.
-The number of detections each timed run returns is recorded (``detections`` in the JSON) and
-checked. Layer sizes, not weight values, set the cost of the dense network, so calibrated random
-weights time like trained ones; a trained model can be given with ``--weights``.
+The object count is set through the score threshold (``benchmarking``'s module docstring says how);
+the detections each timed run returned are recorded and checked.
 
 Example:
     python benchmark.py --threads 2 --runs 30 --output benchmark_output
-    python benchmark.py --threads 2 --backend keras onnx openvino --output benchmark_output
+    python benchmark.py --weights W --backend keras openvino tflite onnx --precision f32 bf16 int8 \\
+        --threads 2 --runs 30 --objects 1 --no-vanilla --output benchmark_output
 """
 import argparse
-import contextlib
+import collections
 import json
 import os
-import platform
 import tempfile
-import time
 
 import cli
 import outputs
@@ -43,342 +39,96 @@ cli.quiet_logs()
 
 import numpy as np
 
+import benchmarking
 import runtime
+from benchmarking import IMAGE_HEIGHT, IMAGE_WIDTH, LINEMOD_CAMERA, CalibrationError, benchmark_image
 
 # Linemod-Occlusion has 8 annotated objects: the paper's multi-object case.
 MULTI_OBJECT_COUNT = 8
 SINGLE_OBJECT_COUNT = 1
-IMAGE_HEIGHT, IMAGE_WIDTH = 480, 640
-# Linemod's camera (docs/CONVENTIONS.md; lmo_sample/README.md).
-LINEMOD_CAMERA = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 DEFAULT_NUM_CLASSES = 8
 DEFAULT_RUNS = 30
 DEFAULT_WARMUP = 5
+# Images per call in throughput mode: the batch an offline job would feed.
+DEFAULT_THROUGHPUT_BATCH = 8
+PRECISIONS = ("f32", "bf16", "int8")
 PAPER_TABLE5_NOTE = "paper (2080 Ti GPU, phi=0): EfficientPose/EfficientDet end-to-end 1.33, 8 vs 1 object 1.047"
+# The Keras variants: name -> (as built, fixed batch). The default is what inference.py runs:
+# batch norms folded, one trace per batch size with the batch fixed.
+DEFAULT_VARIANT = "folded-fixed"
+KERAS_VARIANTS = {
+    DEFAULT_VARIANT: (False, True),
+    "folded-free": (False, False),
+    "built-fixed": (True, True),
+    "built-free": (True, False),
+}
+EXTRA_KERAS_VARIANTS = tuple(name for name in KERAS_VARIANTS if name != DEFAULT_VARIANT)
+EXPORT_VARIANT = "export"
+BENCHMARK_JSON = "benchmark.json"
+BENCHMARK_PLOT = "runtime_vs_objects.png"
+SIDE_BY_SIDE_PLOT = "side_by_side.png"
 
-
-class CalibrationError(RuntimeError):
-    """The model's scores do not allow choosing a threshold that keeps exactly k detections."""
+Config = collections.namedtuple("Config", "model backend precision variant objects batch_size")
 
 
 # --------------------------------------------------------------------------------------------
-# Controlling the number of detections
+# What runs where
 # --------------------------------------------------------------------------------------------
 
 
-def calibration_batch(image):
-    """The image and its three flips: a batch for :func:`calibrate_batch_norm`.
-
-    The deepest pyramid level is 1x1 at small inputs; statistics over a single image would give
-    such a channel zero variance, and a network whose normalisation divides by sqrt(ε) there turns
-    1e-7 of float noise into visible output differences between runtimes. Four related images give
-    every channel a non-zero spread, so the calibrated network is well conditioned.
-
-    Args:
-        image (np.ndarray): (1, S, S, 3) preprocessed image.
-
-    Returns:
-        np.ndarray: (4, S, S, 3).
-    """
-    single = np.asarray(image)[0]
-    return np.stack([single, single[:, ::-1], single[::-1], single[::-1, ::-1]])
+def unavailable_reason(backend, precision):
+    """Why ``backend`` cannot run at ``precision`` here, or None when it can."""
+    if precision == "f32":
+        return None
+    if precision == "bf16":
+        return None if backend == "openvino" else (
+            f"{backend} has no bf16 inference mode on the CPU here (OpenVINO's INFERENCE_PRECISION_HINT is the bf16 path)")
+    int8 = int8_exporter()
+    if isinstance(int8, str):
+        return int8
+    return int8.reason(backend)
 
 
-def calibrate_batch_norm(training_model, image, camera_parameters):
-    """Sets every BatchNormalization's moving statistics to its batch statistics on one input.
-
-    One training-mode pass with momentum 0 (and dropout off, so that training and inference mode
-    compute the same function) over :func:`calibration_batch` of the image. In inference mode
-    activations then keep their scale and scores vary from anchor to anchor, as in a trained
-    network (an untrained EfficientNet in inference mode shrinks them to ~1e-10 instead).
-
-    Args:
-        training_model (keras.Model): the training model (shares its layers with the prediction
-            model).
-        image (np.ndarray): (1, S, S, 3) preprocessed image.
-        camera_parameters (np.ndarray): (1, 6).
-    """
-    import keras
-
-    norms = [layer for layer in training_model.layers if isinstance(layer, keras.layers.BatchNormalization)]
-    dropouts = [layer for layer in training_model.layers if isinstance(layer, keras.layers.Dropout)]
-    momenta, rates = [layer.momentum for layer in norms], [layer.rate for layer in dropouts]
-    frozen = [layer.trainable for layer in norms]
-    batch = calibration_batch(image)
-    cameras = np.repeat(np.asarray(camera_parameters, np.float32), len(batch), axis=0)
-    try:
-        for layer in norms:
-            layer.momentum, layer.trainable = 0.0, True
-        for layer in dropouts:
-            layer.rate = 0.0
-        training_model([batch, cameras], training=True)
-    finally:
-        for layer, momentum, trainable in zip(norms, momenta, frozen):
-            layer.momentum, layer.trainable = momentum, trainable
-        for layer, rate in zip(dropouts, rates):
-            layer.rate = rate
-
-
-def threshold_for_count(kept_scores, count):
-    """The score threshold that keeps exactly the ``count`` best of NMS's kept detections.
-
-    Args:
-        kept_scores (np.ndarray): scores NMS kept at threshold 0, best first (padding < 0).
-        count (int): k.
+def int8_exporter():
+    """The int8 quantisation of export.py as a ``benchmarking.CountControlledModel`` exporter, or why not.
 
     Returns:
-        float: (s_k + s_(k+1)) / 2.
-
-    Raises:
-        CalibrationError: fewer than k + 1 kept scores, or s_k == s_(k+1).
-    """
-    scores = np.sort(np.asarray(kept_scores, np.float64)[np.asarray(kept_scores) >= 0])[::-1]
-    if len(scores) <= count:
-        raise CalibrationError(f"NMS kept {len(scores)} detections, need more than {count} to choose a threshold")
-    if scores[count - 1] <= scores[count]:
-        raise CalibrationError(f"scores {count} and {count + 1} tie ({scores[count]:.6g}): no threshold keeps exactly {count}")
-    return float(0.5 * (scores[count - 1] + scores[count]))
-
-
-def nearest_count_threshold(kept_scores, count):
-    """A threshold for exactly ``count`` detections, or for the nearest count the scores allow.
-
-    A trained model's scores saturate at 1.0 on many anchors of a noise image, so several kept
-    detections can tie and no threshold separates them; then the nearest count that a threshold can
-    keep is used (the report shows the detections every row really had).
-
-    Args:
-        kept_scores (np.ndarray): scores NMS kept at threshold 0, best first (padding < 0).
-        count (int): the wanted k.
-
-    Returns:
-        tuple[float, int]: the threshold and the count it keeps.
+        Int8Exporter | str: the exporter, or the reason int8 cannot be timed.
     """
     try:
-        return threshold_for_count(kept_scores, count), count
-    except CalibrationError:
-        pass
-    scores = np.sort(np.asarray(kept_scores, np.float64)[np.asarray(kept_scores) >= 0])[::-1]
-    if len(scores) == 0:
-        raise CalibrationError("NMS kept no detection at threshold 0: nothing to time")
-    feasible = [k for k in range(1, len(scores)) if scores[k - 1] > scores[k]] + [len(scores)]
-    achieved = min(feasible, key=lambda k: (abs(k - count), -k))
-    threshold = 0.5 * (scores[achieved - 1] + scores[achieved]) if achieved < len(scores) else 0.5 * scores[-1]
-    return float(threshold), achieved
-
-
-def widest_gap_count(kept_scores, max_count):
-    """The k <= ``max_count`` whose threshold has the widest margin to its neighbouring scores.
-
-    Used by the export parity tests, so that float noise between runtimes cannot flip the set.
-
-    Args:
-        kept_scores (np.ndarray): scores NMS kept at threshold 0, best first.
-        max_count (int): the largest k considered.
-
-    Returns:
-        tuple[int, float]: k and the gap s_k - s_(k+1).
-    """
-    scores = np.sort(np.asarray(kept_scores, np.float64)[np.asarray(kept_scores) >= 0])[::-1]
-    gaps = scores[:max_count] - scores[1 : max_count + 1]
-    best = int(np.argmax(gaps))
-    return best + 1, float(gaps[best])
-
-
-class CountControlledModel:
-    """A Keras prediction model whose score threshold is set to keep exactly k detections.
-
-    Args:
-        training_model (keras.Model): for the batch-norm calibration (None: leave as is).
-        prediction_model (keras.Model): the model to control.
-        image (np.ndarray): (1, S, S, 3) preprocessed benchmark image.
-        camera_parameters (np.ndarray): (1, 6).
-        calibrate (bool): calibrate batch norm first (random weights need it).
-        fold_batch_norm (bool): control a copy with the batch norms folded into the convolutions
-            (``model.fold_batch_normalization``), as inference.py and export.py run it.
-    """
-
-    def __init__(self, training_model, prediction_model, image, camera_parameters, calibrate=True,
-                 fold_batch_norm=True):
-        import model as model_lib
-
-        if calibrate:
-            calibrate_batch_norm(training_model, image, camera_parameters)
-        # Folded once, after calibration: every predictor and export below shares the copy.
-        self.model = model_lib.fold_batch_normalization(prediction_model) if fold_batch_norm else prediction_model
-        self._inputs = (image, camera_parameters)
-        self._saved_models = {}  # threshold -> batch-1 SavedModel shared by the converters
-        self._backend_scores = {}  # (backend, precision) -> that runtime's kept scores at threshold 0
-        runtime.set_score_threshold(self.model, 0.0)
-        outputs = runtime.KerasPredictor(self.model, fold_batch_norm=False).predict(image, camera_parameters)
-        self.kept_scores = outputs["scores"][0]
-
-    def predictor_for(self, count):
-        """A fresh KerasPredictor that keeps ``count`` detections, or the nearest count the scores
-        allow (:func:`nearest_count_threshold`); the threshold is traced in."""
-        threshold, achieved = nearest_count_threshold(self.kept_scores, count)
-        if achieved != count:
-            print(f"  note: the model's scores tie, so {achieved} detections are timed where {count} were asked for")
-        runtime.set_score_threshold(self.model, threshold)
-        predictor = runtime.KerasPredictor(self.model, fold_batch_norm=False)
-        # Trace now: every predictor shares self.model, whose threshold the next count changes.
-        predictor.predict(*self._inputs)
-        predictor.expected_detections = achieved
-        return predictor
-
-    def export_for(self, count, backend, folder, threads=None, openvino_precision=runtime.OPENVINO_DEFAULT_PRECISION):
-        """Exports the model with the threshold for ``count`` and opens it with ``backend``.
-
-        The threshold comes from the Keras model's scores. A runtime whose scores differ by more
-        than the gap around the threshold (OpenVINO at bf16 precision) returns another count; the
-        threshold is then chosen again from that runtime's own scores, read from an export at
-        threshold 0, so that every timed configuration returns exactly ``count`` detections.
-        """
-        def open_export(threshold, name):
-            runtime.set_score_threshold(self.model, threshold)
-            path = os.path.join(folder, f"{backend}_{name}{export.DEFAULT_EXTENSIONS[backend]}")
-            if backend != "saved_model" and threshold not in self._saved_models:
-                self._saved_models[threshold] = export.export_saved_model(
-                    self.model, os.path.join(folder, f"batch1_saved_model_{len(self._saved_models)}"), batch_size=1)
-            export.export(self.model, backend, path, saved_model=self._saved_models.get(threshold))
-            return runtime.load_predictor(path, backend=backend, threads=threads, openvino_precision=openvino_precision)
-
-        def detections(predictor):
-            return int(np.sum(predictor.predict(*self._inputs)["scores"][0] >= 0))
-
-        import export
-
-        threshold, achieved = nearest_count_threshold(self.kept_scores, count)
-        predictor = open_export(threshold, str(count))
-        predictor.expected_detections = achieved
-        if detections(predictor) == achieved:
-            return predictor
-        key = (backend, openvino_precision)
-        if key not in self._backend_scores:
-            self._backend_scores[key] = open_export(0.0, "all").predict(*self._inputs)["scores"][0]
-        threshold, achieved = nearest_count_threshold(self._backend_scores[key], count)
-        predictor = open_export(threshold, f"{count}_own_scores")
-        predictor.expected_detections = achieved
-        if detections(predictor) != achieved:
-            raise CalibrationError(f"{backend}: no threshold keeps exactly {count} detections, even one chosen from its own scores")
-        return predictor
-
-
-# --------------------------------------------------------------------------------------------
-# Timing
-# --------------------------------------------------------------------------------------------
-
-
-def _timed_run(predictor, image_rgb, camera_matrix, translation_scale):
-    """One image in, poses out: (preprocessing, network, end to end) in ms and the pose count."""
-    from geometry import axis_angle_to_matrix
-    from inference import prepare_inputs, valid_detections
-
-    start = time.perf_counter()
-    image, camera = prepare_inputs(image_rgb, camera_matrix, predictor.input_size, translation_scale)
-    preprocessed = time.perf_counter()
-    outputs = predictor.predict(image, camera)
-    predicted = time.perf_counter()
-    detections = valid_detections(outputs)
-    if "rotations" in detections:
-        axis_angle_to_matrix(detections["rotations"])
-    finished = time.perf_counter()
-    times = (1000.0 * (preprocessed - start), 1000.0 * (predicted - preprocessed), 1000.0 * (finished - start))
-    return times, len(detections["scores"])
-
-
-def time_pipeline(predictors, image_rgb, camera_matrix, runs, warmup, translation_scale=1000.0):
-    """Times preprocessing, network and end to end, interleaving the configurations.
-
-    Every predictor gets ``warmup`` untimed runs; then each of the ``runs`` rounds runs every
-    predictor once, so that a slow drift of the machine (other load, clock changes) is shared by
-    all configurations instead of biasing whichever ran last.
-
-    Args:
-        predictors (dict[Hashable, runtime.Predictor]): the configurations.
-        image_rgb (np.ndarray): (H, W, 3) RGB uint8, already decoded.
-        camera_matrix (np.ndarray): (3, 3).
-        runs (int): timed rounds.
-        warmup (int): untimed runs per predictor first.
-        translation_scale (float): as in training.
-
-    Returns:
-        dict: per key, ``preprocessing``, ``network``, ``end_to_end`` lists of ms and
-        ``detections`` (the number of poses each timed run returned).
-    """
-    records = {key: {"preprocessing": [], "network": [], "end_to_end": [], "detections": []} for key in predictors}
-    for predictor in predictors.values():
-        for _ in range(warmup):
-            _timed_run(predictor, image_rgb, camera_matrix, translation_scale)
-    for _ in range(runs):
-        for key, predictor in predictors.items():
-            (pre, net, total), count = _timed_run(predictor, image_rgb, camera_matrix, translation_scale)
-            record = records[key]
-            record["preprocessing"].append(pre)
-            record["network"].append(net)
-            record["end_to_end"].append(total)
-            record["detections"].append(count)
-    return records
-
-
-def summarise(values):
-    """Median, min and max of a list of ms."""
-    values = np.asarray(values, np.float64)
-    return {"median": float(np.median(values)), "min": float(values.min()), "max": float(values.max())}
-
-
-def summarise_record(record):
-    """Per-stage summaries, FPS from the median end to end, and the detection counts."""
-    summary = {stage: summarise(record[stage]) for stage in ("preprocessing", "network", "end_to_end")}
-    summary["fps"] = 1000.0 / summary["end_to_end"]["median"]
-    summary["detections"] = sorted(set(record["detections"]))
-    summary["runs"] = len(record["end_to_end"])
-    return summary
-
-
-# --------------------------------------------------------------------------------------------
-# Machine description
-# --------------------------------------------------------------------------------------------
-
-
-def cpu_model():
-    """The CPU model name from /proc/cpuinfo (or platform's), and the usable core count."""
-    name = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as file:
-            for line in file:
-                if line.startswith("model name"):
-                    name = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return name, cores
-
-
-def machine_description(threads):
-    """CPU (or GPU), cores, thread settings and library versions, as a dict."""
-    name, cores = cpu_model()
-    description = {
-        "cpu": name,
-        "usable_cores": cores,
-        "threads_requested": threads,
-        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-        "python": platform.python_version(),
-    }
-    try:
-        import tensorflow as tf
-
-        description["tensorflow"] = tf.__version__
-        description["tf_intra_op_threads"] = tf.config.threading.get_intra_op_parallelism_threads()
-        description["tf_inter_op_threads"] = tf.config.threading.get_inter_op_parallelism_threads()
-        description["gpus"] = [device.name for device in tf.config.list_physical_devices("GPU")]
+        import quantization
     except ImportError:
-        pass
-    for module in ("onnxruntime", "openvino"):
-        with contextlib.suppress(ImportError):
-            description[module] = __import__(module).__version__
-    return description
+        return "export.py has no int8 quantisation in this checkout (no quantization module)"
+    return Int8Exporter(quantization)
+
+
+class Int8Exporter:
+    """Writes int8 exports through ``quantization.export_int8`` (export.py's), calibrated on the benchmark image.
+
+    The calibration set is the benchmark image and its three flips: enough for the layer ranges
+    that the speed depends on. Accuracy is measured by evaluate.py on a dataset, not here.
+
+    Args:
+        quantization (module): the project's quantisation module.
+    """
+
+    def __init__(self, quantization):
+        self.quantization = quantization
+        self.calibration = None  # (images (N, S, S, 3), camera_parameters (N, 6))
+
+    def reason(self, backend):
+        formats = getattr(self.quantization, "INT8_FORMATS", ("openvino",))
+        if backend not in formats:
+            return f"export.py --precision int8 does not offer {backend} (int8 formats: {', '.join(formats)})"
+        return None
+
+    def __call__(self, prediction_model, backend, path, saved_model, batch_size):
+        images, cameras = self.calibration
+        # NNCF feeds each calibration item to the IR as it is: whole batches of the export's size.
+        batches = [{"image": np.repeat(image[None], batch_size, axis=0),
+                    "camera_parameters": np.repeat(camera[None], batch_size, axis=0)}
+                   for image, camera in zip(images, cameras)]
+        self.quantization.export_int8(prediction_model, backend, path, batches, saved_model=saved_model)
 
 
 # --------------------------------------------------------------------------------------------
@@ -386,31 +136,19 @@ def machine_description(threads):
 # --------------------------------------------------------------------------------------------
 
 
-def benchmark_image(path=None, seed=0):
-    """A decoded 640x480 RGB image: ``path`` resized to 640x480, or reproducible noise."""
-    import cv2
-
-    if path is None:
-        return np.random.default_rng(seed).integers(0, 256, (IMAGE_HEIGHT, IMAGE_WIDTH, 3), dtype=np.uint8)
-    bgr = cv2.imread(path, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise SystemExit(f"--image {path}: unreadable image")
-    if bgr.shape[:2] != (IMAGE_HEIGHT, IMAGE_WIDTH):
-        bgr = cv2.resize(bgr, (IMAGE_WIDTH, IMAGE_HEIGHT), interpolation=cv2.INTER_LINEAR)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
-
 def model_settings(args):
-    """(φ, class count, input size, original BiFPN wiring): the command line's, else the training_info.json beside --weights, else defaults."""
-    info = (runtime.read_training_info(args.weights) or {}) if args.weights else {}
-    phi = args.phi if args.phi is not None else info.get("phi", 0)
-    num_classes = args.num_classes if args.num_classes is not None else info.get("num_classes", DEFAULT_NUM_CLASSES)
-    input_size = args.input_size if args.input_size is not None else info.get("input_size")
-    return int(phi), int(num_classes), input_size, bool(info.get("original_bifpn_outputs", False))
+    """(φ, class count, input size, original BiFPN wiring): the command line's, else the run
+    configuration (training_info.json) beside --weights, else defaults."""
+    config = runtime.read_run_config(args.weights) if args.weights else None
+    phi = args.phi if args.phi is not None else (config.phi if config else 0)
+    num_classes = args.num_classes if args.num_classes is not None else (
+        config.num_classes if config else DEFAULT_NUM_CLASSES)
+    input_size = args.input_size if args.input_size is not None else (config.input_size if config else None)
+    return int(phi), int(num_classes), input_size, bool(config and config.original_bifpn_outputs)
 
 
 def build_controlled(args, pose_heads, image_rgb):
-    """(CountControlledModel, input size) for EfficientPose or the vanilla EfficientDet."""
+    """A ``benchmarking.CountControlledModel`` of EfficientPose or the vanilla EfficientDet, and its input batch."""
     import model as model_lib
     from inference import prepare_inputs
 
@@ -421,45 +159,83 @@ def build_controlled(args, pose_heads, image_rgb):
         weights=weights, strict_weights=True, original_bifpn_outputs=original_wiring,
     )
     size = int(prediction_model.inputs[0].shape[1])
-    image, camera = prepare_inputs(image_rgb, LINEMOD_CAMERA, size, 1000.0)
-    controlled = CountControlledModel(training_model, prediction_model, image, camera, calibrate=weights is None,
-                                      fold_batch_norm=not args.no_fold_batch_norm)
-    return controlled
+    image, camera = prepare_inputs(image_rgb, LINEMOD_CAMERA, size, benchmarking.BENCHMARK_TRANSLATION_SCALE)
+    controlled = benchmarking.CountControlledModel(training_model, prediction_model, image, camera,
+                                                   calibrate=weights is None,
+                                                   fold_batch_norm=not args.no_fold_batch_norm)
+    return controlled, image
+
+
+def plan(args, model_name):
+    """The configurations of one model, in timing order, and the (backend, precision) pairs that cannot run."""
+    configs, unavailable = [], []
+    single = (args.objects or [SINGLE_OBJECT_COUNT])[0]
+    for backend in args.backend:
+        for precision in args.precision:
+            reason = unavailable_reason(backend, precision)
+            if reason:
+                unavailable.append({"backend": backend, "precision": precision, "reason": reason})
+                continue
+            variant = DEFAULT_VARIANT if backend == "keras" else EXPORT_VARIANT
+            # Table 5 and the count curve are f32; other precisions are compared at one count.
+            counts = _counts_for(args, backend) if precision == "f32" else [single]
+            configs += [Config(model_name, backend, precision, variant, count, 1) for count in counts]
+            if model_name != "EfficientPose":
+                continue
+            if args.throughput_batch > 1:
+                configs.append(Config(model_name, backend, precision, variant, single, args.throughput_batch))
+            if backend == "keras":
+                for name in args.keras_variants:
+                    if not (KERAS_VARIANTS[name][0] and args.no_fold_batch_norm):
+                        configs.append(Config(model_name, backend, precision, name, single, 1))
+    return configs, unavailable
+
+
+def open_config(config, controlled, folder, args, int8):
+    """The predictor of one configuration."""
+    if config.backend == "keras":
+        as_built, fixed_batch = KERAS_VARIANTS[config.variant]
+        return controlled.predictor_for(config.objects, batch_sizes=(config.batch_size,), as_built=as_built,
+                                        fixed_batch=fixed_batch)
+    if config.precision == "int8":
+        image, camera = controlled.inputs
+        int8.calibration = (benchmarking.calibration_batch(image), np.repeat(camera, 4, axis=0))
+    return controlled.export_for(config.objects, config.backend, folder, args.threads, config.precision,
+                                 config.batch_size, exporter=int8 if config.precision == "int8" else None)
 
 
 def run_benchmark(args):
     """All measurements, as a JSON-serialisable dict."""
     image_rgb = benchmark_image(args.image)
-    results = {"machine": machine_description(args.threads), "settings": _settings(args), "runs": []}
+    results = {"machine": benchmarking.machine_description(args.threads), "settings": _settings(args), "runs": []}
     models = {"EfficientPose": True} if args.no_vanilla else {"EfficientPose": True, "EfficientDet": False}
-    predictors = {}
+    predictors, int8 = {}, int8_exporter()
     with tempfile.TemporaryDirectory() as scratch:
         for model_name, pose_heads in models.items():
-            controlled = build_controlled(args, pose_heads, image_rgb)
-            for backend in args.backend:
-                for count in _counts_for(args, backend):
-                    if backend == "keras":
-                        predictors[model_name, backend, count] = controlled.predictor_for(count)
-                    else:
-                        folder = os.path.join(scratch, model_name)
-                        os.makedirs(folder, exist_ok=True)
-                        predictors[model_name, backend, count] = controlled.export_for(
-                            count, backend, folder, args.threads, args.openvino_precision)
+            controlled, _ = build_controlled(args, pose_heads, image_rgb)
+            configs, unavailable = plan(args, model_name)
+            results.setdefault("unavailable", unavailable)
+            folder = os.path.join(scratch, model_name)
+            os.makedirs(folder, exist_ok=True)
+            for config in configs:
+                print(f"  preparing {_label(config)}", flush=True)
+                predictors[config] = open_config(config, controlled, folder, args, int8)
         print(f"timing {len(predictors)} configurations, interleaved: {args.warmup} warm-up + {args.runs} runs each",
               flush=True)
-        records = time_pipeline(predictors, image_rgb, LINEMOD_CAMERA, args.runs, args.warmup)
-    for (model_name, backend, count), record in records.items():
-        expected = getattr(predictors[model_name, backend, count], "expected_detections", count)
+        records = benchmarking.time_interleaved(predictors, image_rgb, LINEMOD_CAMERA, args.runs, args.warmup,
+                                                batch_sizes={config: config.batch_size for config in predictors})
+    for config, record in records.items():
+        expected = getattr(predictors[config], "expected_detections", config.objects)
         if set(record["detections"]) != {expected}:
-            raise CalibrationError(
-                f"{model_name} on {backend}: asked for {expected} detections, runs returned {sorted(set(record['detections']))}"
-            )
-        entry = {"model": model_name, "backend": backend, "objects": count,
-                 "input_size": predictors[model_name, backend, count].input_size, **summarise_record(record),
-                 "raw_ms": record}
+            raise CalibrationError(f"{_label(config)}: asked for {expected} detections, runs returned "
+                                   f"{sorted(set(record['detections']))}")
+        entry = {**config._asdict(), "input_size": predictors[config].input_size,
+                 "threads_used": predictors[config].thread_settings(),
+                 **benchmarking.summarise_record(record), "raw_ms": record}
         results["runs"].append(entry)
         _print_progress(entry)
     results["table5"] = table5(results["runs"])
+    results["side_by_side"] = side_by_side(results["runs"], args.throughput_batch)
     return results
 
 
@@ -476,23 +252,38 @@ def _settings(args):
     phi, num_classes, input_size, _ = model_settings(args)
     return {"phi": phi, "input_size": input_size, "num_classes": num_classes, "runs": args.runs,
             "warmup": args.warmup, "image": args.image or f"random {IMAGE_WIDTH}x{IMAGE_HEIGHT}",
-            "backends": args.backend, "weights": args.weights,
-            "openvino_precision": getattr(args, "openvino_precision", runtime.OPENVINO_DEFAULT_PRECISION),
-            "fold_batch_norm": not getattr(args, "no_fold_batch_norm", False)}
+            "backends": args.backend, "precisions": args.precision, "threads": args.threads,
+            "throughput_batch": args.throughput_batch, "weights": args.weights,
+            "fold_batch_norm": not args.no_fold_batch_norm}
+
+
+def _label(config):
+    batch = f", batch {config.batch_size}" if config.batch_size > 1 else ""
+    return f"{config.model} {config.backend} {config.precision} ({config.variant}), {config.objects} object(s){batch}"
 
 
 def _print_progress(entry):
     e2e = entry["end_to_end"]
-    print(f"  {entry['model']:13s} {entry['backend']:11s} {entry['objects']} object(s): end to end "
+    print(f"  {_label(Config(**{key: entry[key] for key in Config._fields}))}: end to end "
           f"{e2e['median']:.1f} ms [{e2e['min']:.1f}, {e2e['max']:.1f}], detections {entry['detections']}", flush=True)
 
 
-def _find(runs, model, backend, objects):
-    return next((r for r in runs if r["model"] == model and r["backend"] == backend and r["objects"] == objects), None)
+# --------------------------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------------------------
+
+
+def _find(runs, model, backend, objects, precision="f32", batch_size=1, variant=None):
+    for run in runs:
+        default = DEFAULT_VARIANT if run["backend"] == "keras" else EXPORT_VARIANT
+        if (run["model"], run["backend"], run["objects"], run["precision"], run["batch_size"]) == (
+                model, backend, objects, precision, batch_size) and run["variant"] == (variant or default):
+            return run
+    return None
 
 
 def table5(runs):
-    """Table 5 rows and the ratios the paper discusses, per backend."""
+    """Table 5 rows and the ratios the paper discusses, per backend (f32, batch 1)."""
     table = {}
     for backend in sorted({r["backend"] for r in runs}):
         pose_1 = _find(runs, "EfficientPose", backend, SINGLE_OBJECT_COUNT)
@@ -512,6 +303,68 @@ def table5(runs):
     return table
 
 
+def side_by_side(runs, throughput_batch):
+    """One row per EfficientPose (backend, precision, variant) at batch 1 and the first count timed.
+
+    Returns:
+        dict: ``rows`` (median/min/max end to end, images/s at batch 1 and in throughput mode,
+        detections, threads used) and ``keras_ratios`` (free over fixed batch, as built over folded).
+    """
+    batch_one = [r for r in runs if r["model"] == "EfficientPose" and r["batch_size"] == 1]
+    if not batch_one:
+        return {"rows": [], "keras_ratios": {}}
+    objects = batch_one[0]["objects"]
+    rows = []
+    for run in (r for r in batch_one if r["objects"] == objects):
+        throughput = next((r for r in runs if r["model"] == "EfficientPose" and r["batch_size"] == throughput_batch
+                           and (r["backend"], r["precision"], r["variant"], r["objects"]) ==
+                           (run["backend"], run["precision"], run["variant"], objects)), None) if throughput_batch > 1 else None
+        rows.append({"backend": run["backend"], "precision": run["precision"], "variant": run["variant"],
+                     "objects": objects, **{key: run["end_to_end"][key] for key in ("median", "min", "max")},
+                     "images_per_s_batch1": run["images_per_s"],
+                     "images_per_s_throughput": throughput["images_per_s"] if throughput else None,
+                     "detections": run["detections"], "threads_used": run["threads_used"]})
+    medians = {row["variant"]: row["median"] for row in rows if row["backend"] == "keras" and row["precision"] == "f32"}
+    ratios = {}
+    for slow, fast, name in (("folded-free", DEFAULT_VARIANT, "folded_free_over_fixed_batch"),
+                             ("built-free", "built-fixed", "as_built_free_over_fixed_batch"),
+                             ("built-fixed", DEFAULT_VARIANT, "as_built_over_folded_fixed_batch")):
+        if slow in medians and fast in medians:
+            ratios[name] = medians[slow] / medians[fast]
+    return {"rows": rows, "keras_ratios": ratios}
+
+
+def format_side_by_side(results):
+    """The printed side-by-side table, the runtimes' thread settings, the unavailable pairs and the Keras ratios."""
+    block, settings = results["side_by_side"], results["settings"]
+    if not block["rows"]:
+        return ""
+    batch = settings["throughput_batch"]
+    lines = [(f"\nSide by side, EfficientPose, {block['rows'][0]['objects']} object(s), one interleaved run, "
+             f"{settings['runs']} runs, --threads {settings['threads'] or 'default'} (end to end ms, 640x480 in, poses out)"),
+             (f"{'backend':12s}{'precision':10s}{'variant':14s}{'median':>8s}{'min':>8s}{'max':>8s}"
+             f"{'img/s b1':>10s}{f'img/s b{batch}':>10s}  detections")]
+    for row in block["rows"]:
+        throughput = f"{row['images_per_s_throughput']:10.1f}" if row["images_per_s_throughput"] else f"{'-':>10s}"
+        lines.append(f"{row['backend']:12s}{row['precision']:10s}{row['variant']:14s}{row['median']:8.1f}"
+                     f"{row['min']:8.1f}{row['max']:8.1f}{row['images_per_s_batch1']:10.1f}{throughput}  {row['detections']}")
+    for missing in results.get("unavailable", []):
+        lines.append(f"{missing['backend']:12s}{missing['precision']:10s}not available: {missing['reason']}")
+    lines.append("thread settings each runtime reported it used:")
+    seen = set()
+    for row in block["rows"]:
+        text = ", ".join(f"{key}={value}" for key, value in row["threads_used"].items())
+        if (row["backend"], row["precision"], text) not in seen:
+            seen.add((row["backend"], row["precision"], text))
+            lines.append(f"  {row['backend']} {row['precision']}: {text}")
+        used = row["threads_used"].get("ov_inference_precision")
+        if row["precision"] == "bf16" and used not in (None, "bf16"):
+            lines.append(f"  note: OpenVINO ran the bf16 row in {used}: this CPU has no bf16 arithmetic (AVX512-BF16/AMX)")
+    for name, value in block["keras_ratios"].items():
+        lines.append(f"  keras {name.replace('_', ' ')}: {value:.3f}x")
+    return "\n".join(lines)
+
+
 def format_table5(results):
     """The printed Table 5: one block per backend."""
     lines = []
@@ -524,7 +377,7 @@ def format_table5(results):
                 if entry is None:
                     continue
                 cells = [f"{entry[s]['median']:7.1f} [{entry[s]['min']:6.1f},{entry[s]['max']:6.1f}]"
-                         for s in ("preprocessing", "network", "end_to_end")]
+                         for s in benchmarking.STAGES]
                 lines.append(f"{model_name:14s}{count:>8d}  {cells[0]:>22s}  {cells[1]:>24s}  {cells[2]:>24s}  {entry['fps']:6.1f}")
         for name, value in block["ratios"].items():
             lines.append(f"  {name}: {value:.3f}")
@@ -532,28 +385,43 @@ def format_table5(results):
     return "\n".join(lines)
 
 
-def save_plot(results, path):
-    """End to end (median, min-max bars) against the number of objects, one line per model/backend."""
+# --------------------------------------------------------------------------------------------
+# Charts
+# --------------------------------------------------------------------------------------------
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _title(results):
+    machine = results["machine"]
+    return (f"phi={results['settings']['phi']}, {machine['cpu'][:40]}, "
+            f"{machine['threads_requested'] or 'all'} threads")
+
+
+def save_plot(results, path):
+    """End to end (median, min-max bars) against the number of objects, one line per model/backend (f32)."""
+    plt = _pyplot()
     figure, axis = plt.subplots(figsize=(6.4, 4.2))
-    series = sorted({(r["model"], r["backend"]) for r in results["runs"]})
-    for model_name, backend in series:
-        entries = sorted((r for r in results["runs"] if r["model"] == model_name and r["backend"] == backend),
-                         key=lambda r: r["objects"])
-        counts = [r["objects"] for r in entries]
+    for model_name, backend in sorted({(r["model"], r["backend"]) for r in results["runs"]}):
+        entries = [_find(results["runs"], model_name, backend, count) for count in range(1, MULTI_OBJECT_COUNT + 1)]
+        entries = [entry for entry in entries if entry]
+        if not entries:
+            continue
         medians = np.array([r["end_to_end"]["median"] for r in entries])
         low = medians - np.array([r["end_to_end"]["min"] for r in entries])
         high = np.array([r["end_to_end"]["max"] for r in entries]) - medians
-        axis.errorbar(counts, medians, yerr=[low, high], marker="o", capsize=3, label=f"{model_name} ({backend})")
-    machine = results["machine"]
+        axis.errorbar([r["objects"] for r in entries], medians, yerr=[low, high], marker="o", capsize=3,
+                      label=f"{model_name} ({backend})")
     axis.set_xlabel("objects per image")
     axis.set_ylabel("end-to-end time per image [ms]")
-    axis.set_title(f"phi={results['settings']['phi']}, {machine['cpu'][:40]}, {machine['threads_requested'] or 'all'} threads",
-                   fontsize=9)
+    axis.set_title(_title(results), fontsize=9)
     axis.set_xticks(range(1, MULTI_OBJECT_COUNT + 1))
     axis.set_ylim(bottom=0)
     axis.grid(alpha=0.3)
@@ -563,10 +431,45 @@ def save_plot(results, path):
     plt.close(figure)
 
 
+def save_side_by_side_plot(results, path):
+    """Bar chart: end to end at batch 1 (median, min-max whiskers) and images/s, one bar per runtime row."""
+    rows = results["side_by_side"]["rows"]
+    plt = _pyplot()
+    figure, (latency, throughput) = plt.subplots(1, 2, figsize=(10, 0.45 * len(rows) + 1.6), sharey=True)
+    labels = [f"{r['backend']} {r['precision']}" + ("" if r["variant"] in (DEFAULT_VARIANT, EXPORT_VARIANT)
+                                                    else f" ({r['variant']})") for r in rows]
+    positions = np.arange(len(rows))
+    medians = np.array([r["median"] for r in rows])
+    whiskers = [medians - [r["min"] for r in rows], np.array([r["max"] for r in rows]) - medians]
+    latency.barh(positions, medians, xerr=whiskers, capsize=3, color="tab:blue")
+    latency.set_yticks(positions, labels, fontsize=8)
+    latency.invert_yaxis()
+    latency.set_xlabel("end to end, batch 1 [ms] (median, min-max)")
+    batch = results["settings"]["throughput_batch"]
+    height = 0.4
+    throughput.barh(positions - height / 2, [r["images_per_s_batch1"] for r in rows], height, label="batch 1")
+    throughput.barh(positions + height / 2, [r["images_per_s_throughput"] or 0 for r in rows], height,
+                    label=f"batch {batch}")
+    throughput.set_xlabel("images/s")
+    throughput.legend(fontsize=8)
+    for axis in (latency, throughput):
+        axis.grid(alpha=0.3, axis="x")
+    figure.suptitle(_title(results), fontsize=9)
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+
+
 def build_parser():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="See the module docstring for how the object count is controlled.")
+                                     epilog="See the module docstrings of benchmark and benchmarking for how the "
+                                            "object count is controlled.")
     parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     parser.add_argument("--phi", type=int, default=None, choices=range(8), metavar="{0..7}",
                         help="φ (default: the training_info.json beside --weights, else 0)")
@@ -577,54 +480,74 @@ def build_parser():
     parser.add_argument("--image", help="benchmark image, resized to 640x480 (default: random 640x480 noise)")
     parser.add_argument("--runs", type=int, default=DEFAULT_RUNS, help="timed runs (default: %(default)s)")
     parser.add_argument("--warmup", type=int, default=DEFAULT_WARMUP, help="untimed runs first (default: %(default)s)")
-    parser.add_argument("--threads", type=int, help="CPU threads for every runtime (default: the runtime's choice)")
+    parser.add_argument("--threads", type=int,
+                        help="CPU threads for every runtime: TensorFlow's intra- and inter-op pools, ONNX Runtime's "
+                             "intra-op threads, OpenVINO's INFERENCE_NUM_THREADS, TFLite's num_threads (default: each "
+                             "runtime's own choice); the report prints what each used")
     parser.add_argument("--backend", nargs="+", default=["keras"], choices=runtime.BACKENDS,
                         help="runtimes to time; exports are made on the fly (default: keras)")
+    parser.add_argument("--precision", nargs="+", default=["f32"], choices=PRECISIONS,
+                        help="precisions to time on every backend that offers them: f32; bf16 (OpenVINO's inference "
+                             "precision, fast on CPUs with AVX512-BF16/AMX, outside the 1e-3 parity of f32); int8 "
+                             "(export.py's quantisation, calibrated on the benchmark image). Pairs a backend does not "
+                             "offer are listed as not available (default: f32)")
     parser.add_argument("--objects", type=int, nargs="+",
-                        help="object counts (default: 1..8 for keras, 1 and 8 for exports)")
+                        help="object counts (default: 1..8 for keras, 1 and 8 for exports); bf16, int8, the Keras "
+                             "variants and throughput mode run at the first")
+    parser.add_argument("--throughput-batch", type=int, default=DEFAULT_THROUGHPUT_BATCH,
+                        help="images per call in throughput mode, for images/s of offline processing; 0 or 1 skips "
+                             "it (default: %(default)s)")
     parser.add_argument("--no-vanilla", action="store_true", help="skip the vanilla EfficientDet")
+    parser.add_argument("--keras-variants", nargs="*", default=list(EXTRA_KERAS_VARIANTS), choices=EXTRA_KERAS_VARIANTS,
+                        metavar="VARIANT",
+                        help="Keras variants timed at batch 1 beside folded-fixed (batch norms folded, batch fixed "
+                             "per trace: what inference.py runs): folded-free (one trace with a free batch "
+                             "dimension, whose batched NMS is slower), built-fixed and built-free (batch norms not "
+                             "folded); give none to skip them (default: all three)")
     parser.add_argument("--no-fold-batch-norm", action="store_true",
                         help="time the Keras models as built, without folding their batch norms into the "
                              "convolutions (inference.py folds them; folding speeds up the shared backbone and "
                              "BiFPN, not the pose heads' group norms, so it raises the pose / vanilla ratio)")
-    parser.add_argument("--openvino-precision", choices=("f32", "bf16"), default=runtime.OPENVINO_DEFAULT_PRECISION,
-                        help="OpenVINO inference precision: f32 (default, matches Keras within 1e-3) or bf16 "
-                             "(faster on CPUs with AVX512-BF16/AMX; its 8-bit mantissa is outside the 1e-3 parity of f32)")
+    parser.add_argument("--openvino-precision", choices=("f32", "bf16"),
+                        help="older spelling of --precision for OpenVINO: times only that precision")
     parser.add_argument("--output", default="benchmark_output",
-                        help="folder for benchmark.json and the plot; an existing one that this command did not "
+                        help="folder for benchmark.json and the charts; an existing one that this command did not "
                              "write is refused")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --output folder whatever it holds")
     return parser
 
 
-BENCHMARK_JSON = "benchmark.json"
-BENCHMARK_PLOT = "runtime_vs_objects.png"
-
-
 def is_previous_output(path):
-    """A folder this command wrote: its JSON and plot, nothing else."""
-    return os.path.isdir(path) and set(os.listdir(path)) <= {BENCHMARK_JSON, BENCHMARK_PLOT}
+    """A folder this command wrote: its JSON and charts, nothing else."""
+    return os.path.isdir(path) and set(os.listdir(path)) <= {BENCHMARK_JSON, BENCHMARK_PLOT, SIDE_BY_SIDE_PLOT}
 
 
 def main(argv=None):
-    """Command-line entry point; prints the machine, Table 5 and the ratios; returns 0."""
+    """Command-line entry point; prints the machine, the side-by-side table, Table 5 and the ratios; returns 0."""
     args = build_parser().parse_args(argv)
+    if args.openvino_precision:
+        args.precision = [args.openvino_precision]
     outputs.check_output(args.output, is_previous_output, args.overwrite)
     if any(count < 1 or count > 99 for count in args.objects or []):
         raise SystemExit("--objects: counts must be in 1..99")
+    if args.throughput_batch < 0:
+        raise SystemExit("--throughput-batch: must be 0 (off) or a positive batch size")
     runtime.configure_tensorflow_threads(args.threads)
-    machine = machine_description(args.threads)
+    machine = benchmarking.machine_description(args.threads)
     print(f"CPU: {machine['cpu']} ({machine['usable_cores']} usable cores); threads: "
-          f"{args.threads or 'runtime default'} (TF intra {machine.get('tf_intra_op_threads')}, "
-          f"inter {machine.get('tf_inter_op_threads')}); GPUs: {machine.get('gpus') or 'none'}")
+          f"{args.threads or 'runtime default'} (TF intra {machine.get('tf_intra_op')}, "
+          f"inter {machine.get('tf_inter_op')}); GPUs: {machine.get('gpus') or 'none'}")
     results = run_benchmark(args)
+    print(format_side_by_side(results))
     print(format_table5(results))
     with outputs.atomic_output(args.output, is_previous_output, args.overwrite) as folder:
         os.makedirs(folder)
         with open(os.path.join(folder, BENCHMARK_JSON), "w", encoding="utf-8") as file:
             json.dump(results, file, indent=2)
         save_plot(results, os.path.join(folder, BENCHMARK_PLOT))
-    print(f"\nwrote {os.path.join(args.output, BENCHMARK_JSON)} and {os.path.join(args.output, BENCHMARK_PLOT)}")
+        if results["side_by_side"]["rows"]:
+            save_side_by_side_plot(results, os.path.join(folder, SIDE_BY_SIDE_PLOT))
+    print(f"\nwrote {BENCHMARK_JSON}, {BENCHMARK_PLOT} and {SIDE_BY_SIDE_PLOT} in {args.output}")
     return 0
 
 
