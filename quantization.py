@@ -50,6 +50,8 @@ FLOAT_SCOPES = {
     "pose_heads": "the rotation and translation head convolutions (those writing the raw values) and the "
                   "element-wise refinement sums after them",
     "pose_subnets": "every node of the rotation and translation subnets (convolutions, GroupNorm)",
+    "class_box_subnets": "every node of the class and box subnets",
+    "depthwise": "every depthwise convolution (GroupConvolution), wherever it is",
 }
 # Kept in float by export.py --precision int8. FILLED IN BY MEASUREMENT (README, int8).
 DEFAULT_FLOAT_SCOPES = ("decoding",)
@@ -229,6 +231,18 @@ def _head_convolutions(anchor):
     return {**path, **heads}
 
 
+def _private_nodes(openvino_model, heads):
+    """The nodes that feed only ``heads`` (their subnets), not the other heads (the shared BiFPN and backbone)."""
+    others = {}
+    for head in set(RAW_OUTPUT_ANCHORS) - set(heads):
+        others.update(_walk(_anchor(openvino_model, head), _inputs))
+    private = {}
+    for head in heads:
+        private.update({name: node for name, node in _walk(_anchor(openvino_model, head), _inputs).items()
+                        if name not in others})  # fmt: skip
+    return private
+
+
 def float_node_names(openvino_model, scopes=DEFAULT_FLOAT_SCOPES):
     """Names of the OpenVINO nodes that stay in float, for ``nncf.IgnoredScope``.
 
@@ -255,12 +269,12 @@ def float_node_names(openvino_model, scopes=DEFAULT_FLOAT_SCOPES):
     if "pose_heads" in scopes:
         for anchor in pose:
             selected.update(_head_convolutions(anchor))
-    if "pose_subnets" in scopes:
-        shared = {}
-        for head in ("classification", "box"):
-            shared.update(_walk(_anchor(openvino_model, head), _inputs))
-        for anchor in pose:
-            selected.update({name: node for name, node in _walk(anchor, _inputs).items() if name not in shared})
+    for scope, heads in (("pose_subnets", ("rotation", "translation")), ("class_box_subnets", ("classification", "box"))):
+        if scope in scopes:
+            selected.update(_private_nodes(openvino_model, heads))
+    if "depthwise" in scopes:
+        selected.update({operation.get_friendly_name(): operation for operation in openvino_model.get_ops()
+                         if operation.get_type_name() == "GroupConvolution"})  # fmt: skip
     return sorted(name for name, node in selected.items() if node.get_type_name() not in ("Constant", "Parameter"))
 
 

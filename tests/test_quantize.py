@@ -233,3 +233,69 @@ def test_bf16_is_recorded_in_the_ir_and_used_unless_told_otherwise(tmp_path):
     predictor = runtime.load_predictor(path, threads=1)
     # CPUs without bf16 arithmetic run f32 whatever the hint; either way the hint reached the plugin.
     assert str(predictor._compiled.get_property("INFERENCE_PRECISION_HINT")).lower() in ("bf16", "f32", "<type: 'float32'>")
+
+
+# --------------------------------------------------------------------------- φ=0 through export.py
+
+TOY_SCORE_GAP = 0.1  # twice quantization.LOW_PRECISION_SCORE_MARGIN: int8 score drift cannot cross it
+
+
+def _toy_model(folder):
+    """φ=0 at 128 whose detections depend on the image: random class-head weights (an untrained head
+    scores every anchor alike), boxes exactly the anchors; saved as train.py would."""
+    import json
+
+    import model as model_lib
+
+    training_model, prediction_model = model_lib.build_EfficientPose(0, NUM_CLASSES, input_size=INPUT_SIZE)
+    rng = np.random.default_rng(0)
+    head = training_model.get_layer("class_net_predict")
+    depthwise, pointwise, bias = head.get_weights()
+    head.set_weights([depthwise, rng.normal(0.0, 0.5, pointwise.shape).astype(np.float32), bias])
+    box = training_model.get_layer("box_net_predict")
+    box.set_weights([np.zeros_like(weight) for weight in box.get_weights()])
+    weights = folder / "toy.weights.h5"
+    training_model.save_weights(weights)
+    (folder / "training_info.json").write_text(json.dumps({
+        "phi": 0, "input_size": INPUT_SIZE, "num_classes": NUM_CLASSES, "class_names": ["a", "b"], "object_ids": [1, 5],
+        "symmetric": [False, False], "score_threshold": 0.5, "models_info_path": None, "translation_scale": 1000.0,
+    }))  # fmt: skip
+    return prediction_model, weights
+
+
+def _threshold_in_a_wide_gap(scores, gap=TOY_SCORE_GAP):
+    """A threshold with at least ``gap`` between the kept and the dropped scores, or None."""
+    ordered = np.sort(scores[scores >= 0])[::-1]
+    for index in range(1, min(len(ordered), 20)):
+        if ordered[index - 1] - ordered[index] >= gap:
+            return float((ordered[index - 1] + ordered[index]) / 2.0)
+    return None
+
+
+@pytest.mark.large  # ~2-3 min on 2 cores: the SavedModel, OpenVINO's conversion, NNCF, Keras for the check
+def test_int8_export_cli_keeps_the_detections_of_a_toy_model(dataset, tmp_path):
+    from generators.occlusion import OcclusionGenerator
+
+    prediction_model, weights = _toy_model(tmp_path)
+    reader = OcclusionGenerator(dataset, train=True, input_size=INPUT_SIZE)
+    check = quantization.calibration_inputs(reader, 3)[0]  # export.py's check image: the first calibration image
+    runtime.set_score_threshold(prediction_model, 0.0)
+    keras = runtime.KerasPredictor(prediction_model).predict(check["image"], check["camera_parameters"])
+    threshold = _threshold_in_a_wide_gap(keras["scores"][0])
+    assert threshold is not None, "the toy model has no clear detections on the check image"
+    output = tmp_path / "exports" / "int8"  # a folder that does not exist yet, without .xml
+    code = export.main(["--weights", str(weights), "--format", "openvino", "--precision", "int8", "--output", str(output),
+                        "--score-threshold", str(threshold), "--calibration-size", "3", "--threads", "2",
+                        "occlusion", dataset])  # fmt: skip
+    assert code == 0  # export.py's own check: the same confident detections
+    path = output / "toy.xml"
+    assert path.is_file() and (output / "training_info.json").is_file()
+    import openvino
+
+    assert any(op.get_type_name() == "FakeQuantize" for op in openvino.Core().read_model(str(path)).get_ops())
+    runtime.set_score_threshold(prediction_model, threshold)
+    reference = runtime.KerasPredictor(prediction_model).predict(check["image"], check["camera_parameters"])
+    exported = runtime.load_predictor(str(path), threads=2).predict(check["image"], check["camera_parameters"])
+    report = quantization.detection_drift(reference, exported, score_threshold=threshold)
+    assert report["detections"] >= 1
+    assert report["max_relative_error"]["boxes"] < 0.05

@@ -28,11 +28,15 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 # int8 variants: (float scopes, extra nncf.quantize options); "shipped" adds export.py's own
 # (quantization.DEFAULT_FLOAT_SCOPES). Options are spelled as strings so that they print in the JSON.
 VARIANTS = {
-    "int8 plain": ((), {}),
-    "int8 decoding f32": (("decoding",), {}),
-    "int8 pose heads f32": (("decoding", "pose_heads"), {}),
-    "int8 pose subnets f32": (("decoding", "pose_subnets"), {}),
-    "int8 pose heads f32 mixed": (("decoding", "pose_heads"), {"preset": "mixed"}),
+    "int8-plain": ((), {}),
+    "int8-decoding-f32": (("decoding",), {}),
+    "int8-pose-heads-f32": (("decoding", "pose_heads"), {}),
+    "int8-pose-subnets-f32": (("decoding", "pose_subnets"), {}),
+    "int8-pose-heads-f32-mixed": (("decoding", "pose_heads"), {"preset": "mixed"}),
+    # Only the backbone and the BiFPN in int8; every head subnet in float.
+    "int8-subnets-f32": (("decoding", "pose_subnets", "class_box_subnets"), {}),
+    # Regular convolutions in int8, the depthwise ones in float (AVX2 has no int8 depthwise advantage).
+    "int8-no-depthwise": (("decoding", "pose_heads", "depthwise"), {}),
 }
 # Issue 15's acceptance: int8 against Keras.
 MAX_AVERAGE_ADD_DROP = 2.0  # points of ADD(-S) [%], averaged over objects
@@ -40,6 +44,14 @@ MAX_OBJECT_ADD_DROP = 4.0  # points, any object
 MAX_TRANSLATION_GROWTH = 0.10  # relative growth of the mean translation error
 MAX_ROTATION_GROWTH_DEGREES = 1.0
 WARMUP_RUNS = 3
+
+
+def _variant_list(text):
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in VARIANTS and name != "shipped"]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)} or 'shipped'")
+    return names
 
 
 def _parse_args(argv):
@@ -51,8 +63,9 @@ def _parse_args(argv):
     parser.add_argument("--calibration-size", type=int, default=300, help="int8 calibration images (default: 300)")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads of every runtime (default: 2)")
     parser.add_argument("--runs", type=int, default=30, help="timed runs per model, interleaved (default: 30)")
-    parser.add_argument("--variants", nargs="*", default=None, choices=sorted(VARIANTS) + ["shipped"],
-                        help="int8 variants to measure (default: all, plus 'shipped', quantization.DEFAULT_FLOAT_SCOPES)")
+    parser.add_argument("--variants", type=_variant_list, default=None,
+                        help=f"comma-separated int8 variants to measure, of {', '.join(sorted(VARIANTS))} and 'shipped' "
+                             "(quantization.DEFAULT_FLOAT_SCOPES); default: all")
     parser.add_argument("--no-keras", action="store_true", help="leave the Keras row out (its evaluation is the slowest)")
     parser.add_argument("--profile", action="store_true", help="write OpenVINO's per-node profile of f32 and each int8")
     parser.add_argument("--rebuild", action="store_true", help="export again even when --output/exports has the file")
@@ -70,15 +83,17 @@ def _exports(args, prediction_model, folder, variants, calibration):
     folder.mkdir(parents=True, exist_ok=True)
     saved_model = folder / "saved_model_batch1"
     paths = {"OpenVINO f32": folder / "f32.xml", "OpenVINO bf16": folder / "bf16.xml"}
-    paths.update({f"OpenVINO {name}": folder / (name.replace(" ", "_") + ".xml") for name in variants})
-    float_missing = args.rebuild or not all(paths[f"OpenVINO {p}"].is_file() for p in ("f32", "bf16"))
-    if float_missing and not saved_model.is_dir():
-        export.export_saved_model(prediction_model, str(saved_model), batch_size=1)
-    for precision in ("f32", "bf16"):
-        path = paths[f"OpenVINO {precision}"]
-        if args.rebuild or not path.is_file():
-            export.export(prediction_model, "openvino", str(path), saved_model=str(saved_model), overwrite=True,
-                          precision=precision)  # fmt: skip
+    paths.update({f"OpenVINO {name}": folder / f"{name}.xml" for name in variants})
+    if args.rebuild or not paths["OpenVINO f32"].is_file():
+        if not saved_model.is_dir():
+            export.export_saved_model(prediction_model, str(saved_model), batch_size=1)
+        export.export(prediction_model, "openvino", str(paths["OpenVINO f32"]), saved_model=str(saved_model),
+                      overwrite=True)  # fmt: skip
+    if args.rebuild or not paths["OpenVINO bf16"].is_file():
+        # What export.py --precision bf16 writes: the f32 IR with bf16 recorded in its rt_info.
+        model = openvino.Core().read_model(str(paths["OpenVINO f32"]))
+        quantization.set_inference_precision(model, "bf16")
+        openvino.save_model(model, str(paths["OpenVINO bf16"]), compress_to_fp16=False)
     for name, (patterns, options) in variants.items():
         path = paths[f"OpenVINO {name}"]
         if args.rebuild or not path.is_file():
@@ -108,6 +123,28 @@ def _summary(results, objects):
             "detected": f"{average[evaluator.NUM_DETECTED_KEY]}/{average[evaluator.NUM_INSTANCES_KEY]}"}
 
 
+def _runs_as(predictor):
+    """The inference precision the runtime really uses (OpenVINO: what the compiled model reports)."""
+    compiled = getattr(predictor, "_compiled", None)
+    return "f32" if compiled is None else str(compiled.get_property("INFERENCE_PRECISION_HINT"))
+
+
+def _cpu():
+    """The CPU's name and the int8/bf16 instruction sets OpenVINO's kernels can use."""
+    flags, name = set(), "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as file:
+            for line in file:
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                elif line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    wanted = ("avx2", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_int8", "amx_bf16")
+    return {"name": name, "cores": os.cpu_count(), "isa": [flag for flag in wanted if flag in flags]}
+
+
 def _meets_targets(row, keras):
     drops = [keras["add_s_per_object"][name] - value for name, value in row["add_s_per_object"].items()]
     return bool(keras["add_s_average"] - row["add_s_average"] <= MAX_AVERAGE_ADD_DROP
@@ -133,12 +170,12 @@ def _time_interleaved(predictors, image, camera, runs):
 
 def _markdown(rows, object_names):
     header = ["model", *[f"{name} ADD(-S)" for name in object_names], "ADD(-S) avg", "t err [mm]", "R err [°]",
-              "detected", "median [ms]", "× f32", "meets targets"]
+              "detected", "runs as", "median [ms]", "× f32", "meets targets"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, row in rows.items():
         cells = [name, *[f"{row['add_s_per_object'][object_name]:.1f}" for object_name in object_names],
                  f"{row['add_s_average']:.1f}", f"{row['translation_error_mm']:.1f}", f"{row['rotation_error_deg']:.2f}",
-                 row["detected"], f"{row['median_ms']:.1f} ({row['min_ms']:.1f}–{row['max_ms']:.1f})",
+                 row["detected"], row["runs_as"], f"{row['median_ms']:.1f} ({row['min_ms']:.1f}–{row['max_ms']:.1f})",
                  f"{row['ratio_to_f32']:.2f}", {True: "yes", False: "no", None: "reference"}[row["meets_targets"]]]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -174,7 +211,7 @@ def main(argv=None):
     names = args.variants if args.variants is not None else sorted(VARIANTS) + ["shipped"]
     variants = {name: VARIANTS[name] for name in names if name in VARIANTS}
     if "shipped" in names:
-        variants["int8 shipped"] = (quantization.DEFAULT_FLOAT_SCOPES, {})
+        variants["int8-shipped"] = (quantization.DEFAULT_FLOAT_SCOPES, {})
     calibration = quantization.calibration_from_arguments(args, input_size)
     paths = _exports(args, prediction_model, output / "exports", variants, calibration)
     predictors = {} if args.no_keras else {"Keras": runtime.KerasPredictor(prediction_model)}
@@ -186,6 +223,7 @@ def main(argv=None):
                                      translation_scale=test_reader.translation_scale, progress=False)  # fmt: skip
         rows[name] = _summary(results, objects)
         rows[name]["settings"] = predictor.thread_settings() if hasattr(predictor, "thread_settings") else {}
+        rows[name]["runs_as"] = _runs_as(predictor)
         print(f"{name}: ADD(-S) {rows[name]['add_s_average']:.1f} ({time.perf_counter() - start:.0f} s)", flush=True)
     sample = quantization.network_inputs(test_reader, 0)
     timings = _time_interleaved(predictors, sample["image"], sample["camera_parameters"], args.runs)
@@ -196,7 +234,7 @@ def main(argv=None):
         row["meets_targets"] = None if reference is None or name == "Keras" else _meets_targets(row, reference)
     object_names = list(next(iter(rows.values()))["add_s_per_object"])
     table = _markdown(rows, object_names)
-    payload = {"weights": os.path.abspath(args.weights), "dataset": args.dataset_type, "test_images": test_reader.size(),
+    payload = {"cpu": _cpu(), "weights": os.path.abspath(args.weights), "dataset": args.dataset_type, "test_images": test_reader.size(),
                "calibration_images": len(calibration), "threads": args.threads, "runs": args.runs,
                "variants": {name: {"float_scopes": list(patterns), "nncf_options": options}
                             for name, (patterns, options) in variants.items()},
@@ -208,7 +246,7 @@ def main(argv=None):
         table += "\n\n## OpenVINO per-node profile (ms per inference)\n" + _profile_markdown(payload["profiles"])
     (output / "results.json").write_text(json.dumps(payload, indent=2, default=str))
     (output / "results.md").write_text(table + "\n")
-    print(table)
+    print(f"CPU: {payload['cpu']}\n{table}")
     return payload
 
 
