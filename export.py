@@ -1,5 +1,8 @@
 """Exports a trained EfficientPose prediction model for deployment, and checks the export.
 
+(About 600 lines: four formats, each with the conversion details its runtime needs; int8
+quantisation lives in ``quantization.py``.)
+
 Formats (``--format``):
 
 - ``saved_model``: a TensorFlow SavedModel with a ``serving_default`` signature; inputs ``image``

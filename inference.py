@@ -1,5 +1,9 @@
 """Runs EfficientPose on an image folder, a video file or a camera, and writes what it sees.
 
+(Over 600 lines on purpose: input sources, camera files, the object catalog, drawing and the
+JSON-lines and video sinks are this command's own; the shared stages it calls live in
+``generators/``, ``runtime.py`` and ``visualization.py``.)
+
 Usage::
 
     python inference.py --weights W --input DIR|VIDEO|CAMERA_INDEX \\

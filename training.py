@@ -1,5 +1,8 @@
 """Training plumbing that train.py needs beyond Keras' own callbacks.
 
+(About 600 lines: the resumable, NaN-safe callbacks and the tf.distribute plumbing, each short;
+train.py keeps the command line.)
+
 - :class:`LastCheckpoint`: the "last" weights + optimiser state, written atomically each epoch,
   with a JSON of the training state beside it, so that ``train.py --resume`` can continue;
 - :class:`NaNGuard`: stops at the first non-finite loss, naming the step, and keeps the last good
