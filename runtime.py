@@ -421,9 +421,11 @@ class OpenVinoPredictor(Predictor):
         for key, name in (("INFERENCE_NUM_THREADS", "ov_inference_num_threads"), ("NUM_STREAMS", "ov_num_streams"),
                           ("INFERENCE_PRECISION_HINT", "ov_inference_precision")):
             try:
-                settings[name] = str(self._compiled.get_property(key))
+                value = self._compiled.get_property(key)
             except RuntimeError:
-                settings[name] = "not reported"
+                value = "not reported"
+            # An element type prints as "<Type: 'float32'>"; its own spelling is "f32".
+            settings[name] = value.to_string() if hasattr(value, "to_string") else str(value)
         return settings
 
 
