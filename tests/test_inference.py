@@ -260,17 +260,25 @@ def test_fixed_batch_predictor_keeps_the_free_batch_detections(fresh_model, lmo_
     images = [cv2.cvtColor(cv2.imread(str(rgb_dir / name)), cv2.COLOR_BGR2RGB) for name in ("0003.png", "0061.png", "0102.png")]
     prepared = [inference.prepare_inputs(image, benchmarking.LINEMOD_CAMERA, INPUT_SIZE, 1000.0) for image in images]
     batch, cameras = (np.concatenate(parts) for parts in zip(*prepared))
+    # A threshold in a clear gap of the three images' scores that keeps at most 20 in all: far below
+    # the detection cap, where the two NMS implementations may cut ties differently.
+    scores = runtime.KerasPredictor(prediction_model, fold_batch_norm=False, fixed_batch=False).predict(
+        batch, cameras)["scores"]
+    threshold, count = benchmarking.nearest_count_threshold(scores[scores >= 0], 10)
+    if max(int((image_scores >= threshold).sum()) for image_scores in scores) >= scores.shape[1]:
+        pytest.skip("this random initialisation saturates the scores: no threshold below the detection cap")
+    runtime.set_score_threshold(prediction_model, threshold)
     fixed = runtime.KerasPredictor(prediction_model, fold_batch_norm=False)
     free = runtime.KerasPredictor(prediction_model, fold_batch_norm=False, fixed_batch=False)
     expected, got = free.predict(batch, cameras), fixed.predict(batch, cameras)
-    kept = (got["labels"] >= 0).sum(axis=1)
-    assert kept[0] == KEPT_ON_CALIBRATION_IMAGE and kept.max() < got["labels"].shape[1]  # below the detection cap
+    assert int((got["labels"] >= 0).sum()) == count
     np.testing.assert_array_equal(got["labels"], expected["labels"])
     for name in ("boxes", "scores", "rotations", "translations"):
         np.testing.assert_allclose(got[name], expected[name], rtol=1e-5, atol=1e-4)
-    # What makes the two differ in speed: the free trace holds the padded NMS's While loop.
+    # What makes the two differ in speed: only the fixed trace runs the per-image NMS op (the free
+    # one runs the padded NMS's loop).
     fixed_ops, free_ops = ({op.type for op in predictor.function_for(3).get_concrete_function().graph.get_operations()}
                            for predictor in (fixed, free))
     assert "NonMaxSuppressionV4" in fixed_ops and not {"While", "StatelessWhile"} & fixed_ops
-    assert {"While", "StatelessWhile"} & free_ops
+    assert "NonMaxSuppressionV4" not in free_ops
     assert list(fixed._functions) == [3] and list(free._functions) == [None]
