@@ -1,5 +1,9 @@
 """One ``predict(image, camera_parameters)`` interface over every runtime a model can run on.
 
+(Over 600 lines on purpose: the five runtimes sit behind one interface, each with its own loading
+checks and thread settings, and the model-file rules beside them; one module keeps that interface
+in one place.)
+
 ``inference.py``, ``benchmark.py`` and ``export.py`` (its parity check) all go through
 :func:`load_predictor`, so a model behaves the same whichever file it comes from:
 
