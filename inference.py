@@ -615,9 +615,10 @@ def build_parser():
     parser.add_argument("--translation-scale", type=float,
                         help=f"dataset units per network depth unit (default: training_info.json, else {DEFAULT_TRANSLATION_SCALE:g})")
     parser.add_argument("--threads", type=int, help="CPU threads of the runtime (default: all)")
-    parser.add_argument("--openvino-precision", choices=("f32", "bf16"), default="f32",
-                        help="precision of an OpenVINO .xml model: f32 (default, matches Keras within 1e-3) or "
-                             "bf16 (faster on CPUs with AVX512-BF16/AMX; its 8-bit mantissa is outside the 1e-3 parity of f32)")
+    parser.add_argument("--openvino-precision", choices=("f32", "bf16"), default=None,
+                        help="inference precision of an OpenVINO .xml model (default: the one export.py recorded in "
+                             "it, f32 unless exported with --precision bf16): f32 matches Keras within 1e-3; bf16 is "
+                             "faster on CPUs with AVX512-BF16/AMX, outside that parity")
     parser.add_argument("--max-frames", type=int, help="stop a video or camera after this many frames")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return parser

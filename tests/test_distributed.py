@@ -92,7 +92,7 @@ def _files_under(folder):
                   for root, _, names in os.walk(folder) for name in names)
 
 
-@pytest.mark.parametrize("mode", ["eager", pytest.param("graph", marks=pytest.mark.large)])
+@pytest.mark.parametrize("mode", [pytest.param("eager", marks=pytest.mark.large), pytest.param("graph", marks=pytest.mark.large)])
 def test_multi_worker_strategy_trains_two_steps_with_two_processes(dataset, tmp_path, mode):
     # Eager steps take about 45 s in all on 2 cores; graph mode traces the train and predict steps
     # in each worker (about 2 minutes).

@@ -252,26 +252,22 @@ def test_wrong_phi_or_class_count_is_refused_not_half_loaded(fresh_model, lmo_sa
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.large
 def test_fixed_batch_predictor_keeps_the_free_batch_detections(fresh_model, lmo_sample):
     """inference.py's Keras path traces the batch fixed (per-image NMS op); a free batch runs the padded
-    batched NMS: the same detections and values, for a batch of three real images."""
+    batched NMS: the same detections and values, for a batch of three images."""
     prediction_model = model_lib.fold_batch_normalization(runtime.load_keras_model(str(fresh_model["keras"])))
     rgb_dir = _linemod_dir(lmo_sample) / "rgb"
+    # The calibration image, whose threshold keeps a known count with a clear score gap, beside two
+    # others: the two NMS implementations must agree on all three.
     images = [cv2.cvtColor(cv2.imread(str(rgb_dir / name)), cv2.COLOR_BGR2RGB) for name in ("0003.png", "0061.png", "0102.png")]
     prepared = [inference.prepare_inputs(image, benchmarking.LINEMOD_CAMERA, INPUT_SIZE, 1000.0) for image in images]
     batch, cameras = (np.concatenate(parts) for parts in zip(*prepared))
-    # A threshold in a clear gap of the three images' scores that keeps at most 20 in all: far below
-    # the detection cap, where the two NMS implementations may cut ties differently.
-    scores = runtime.KerasPredictor(prediction_model, fold_batch_norm=False, fixed_batch=False).predict(
-        batch, cameras)["scores"]
-    threshold, count = benchmarking.nearest_count_threshold(scores[scores >= 0], 10)
-    if max(int((image_scores >= threshold).sum()) for image_scores in scores) >= scores.shape[1]:
-        pytest.skip("this random initialisation saturates the scores: no threshold below the detection cap")
-    runtime.set_score_threshold(prediction_model, threshold)
+    runtime.set_score_threshold(prediction_model, fresh_model["threshold"])
     fixed = runtime.KerasPredictor(prediction_model, fold_batch_norm=False)
     free = runtime.KerasPredictor(prediction_model, fold_batch_norm=False, fixed_batch=False)
     expected, got = free.predict(batch, cameras), fixed.predict(batch, cameras)
-    assert int((got["labels"] >= 0).sum()) == count
+    assert int((got["labels"][0] >= 0).sum()) == KEPT_ON_CALIBRATION_IMAGE
     np.testing.assert_array_equal(got["labels"], expected["labels"])
     for name in ("boxes", "scores", "rotations", "translations"):
         np.testing.assert_allclose(got[name], expected[name], rtol=1e-5, atol=1e-4)
