@@ -92,8 +92,10 @@ def test_saved_model_signature_names_and_parity(calibrated, saved_model_export):
     # The batch size is free: two copies of the image give two copies of the detections.
     predictor = runtime.load_predictor(str(path))
     pair = predictor.predict(np.repeat(calibrated["image"], 2, axis=0), np.repeat(calibrated["camera"], 2, axis=0))
-    # Float32 noise between batch positions reaches 4e-5 of a translation (0.8e-3 mm at 290 mm).
-    np.testing.assert_allclose(pair["translations"][0], pair["translations"][1], rtol=1e-4, atol=1e-4)
+    # Float32 noise between batch positions is absolute (1.6e-3 mm seen, on translations up to 300 mm):
+    # the tolerance is 1e-5 of the largest translation, as the export check measures error.
+    scale = float(np.abs(pair["translations"]).max())
+    np.testing.assert_allclose(pair["translations"][0], pair["translations"][1], rtol=1e-4, atol=1e-5 * scale)
 
 
 @pytest.fixture(scope="module")
