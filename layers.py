@@ -92,8 +92,23 @@ class wBiFPNAdd(keras.layers.Layer):  # the original's name, kept for familiarit
         return {**super().get_config(), "epsilon": self.epsilon}
 
 
+class DecodingLayer(keras.layers.Layer):
+    """Base of the geometry decoding layers: they compute in float32 under every dtype policy.
+
+    Under ``mixed_float16`` the network's outputs are float16, and float16 cannot hold pixel
+    coordinates shifted for class-aware NMS or translations of a metre to the millimetre
+    (its spacing is 1 above 1024); ``tf.image`` NMS also refuses float16 boxes with a float32
+    threshold. Keras casts the floating inputs of a float32 layer to float32, so decoding and NMS
+    run as in full precision. An explicit ``dtype`` argument still wins.
+    """
+
+    def __init__(self, **kwargs):
+        kwargs.setdefault("dtype", "float32")
+        super().__init__(**kwargs)
+
+
 @keras.saving.register_keras_serializable(package=PACKAGE)
-class RegressBoxes(keras.layers.Layer):
+class RegressBoxes(DecodingLayer):
     """Decodes EfficientDet box deltas (ty, tx, th, tw) into x1, y1, x2, y2 boxes in input pixels.
 
     cy = ty · h_a + cy_a, cx = tx · w_a + cx_a, h = exp(th) · h_a, w = exp(tw) · w_a: the
@@ -146,7 +161,7 @@ class RegressBoxes(keras.layers.Layer):
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
-class ClipBoxes(keras.layers.Layer):
+class ClipBoxes(DecodingLayer):
     """Clips boxes to the image: x to [0, W - 1], y to [0, H - 1] (as keras-retinanet).
 
     Call args:
@@ -169,7 +184,7 @@ class ClipBoxes(keras.layers.Layer):
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
-class RegressTranslation(keras.layers.Layer):
+class RegressTranslation(DecodingLayer):
     """Adds the stride-normalised centre offsets to the translation anchors.
 
     c = anchor centre + offset · stride, in input (resized) pixels; t_z passes through.
@@ -207,7 +222,7 @@ class RegressTranslation(keras.layers.Layer):
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
-class CalculateTxTy(keras.layers.Layer):
+class CalculateTxTy(DecodingLayer):
     """Full translation from the centre point, t_z and the camera input (paper eq. 4-5).
 
     t_z = t_z,net · translation_scale; the centre is mapped back to the original image
@@ -306,7 +321,7 @@ class GroupNormalization(keras.layers.GroupNormalization):
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
-class RescaleBoxes(keras.layers.Layer):
+class RescaleBoxes(DecodingLayer):
     """Maps detected boxes from input pixels to original-image pixels (divide by image_scale).
 
     Padded detections (label -1) keep their zero boxes.
@@ -329,7 +344,7 @@ class RescaleBoxes(keras.layers.Layer):
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
-class FilterDetections(keras.layers.Layer):
+class FilterDetections(DecodingLayer):
     """Class-aware NMS that carries rotations and translations through.
 
     Steps, all batched (no Python loop over classes or images):

@@ -163,6 +163,28 @@ def test_filter_detections_hand_made_case(tmp_path):
     np.testing.assert_array_equal(output["boxes"][0, 5:], 0.0)
 
 
+def test_decoding_runs_in_float32_under_mixed_float16():
+    """Under mixed_float16 the decoding layers still compute in float32 and give the hand-made result.
+
+    A t_z of 1234.5 mm has no float16 value (spacing 1 above 1024): only float32 decoding keeps it.
+    """
+    import keras
+
+    boxes, scores, rotation, translation, expected = _hand_made_detections()
+    translation[:, 2] = 1234.5
+    keras.mixed_precision.set_global_policy("mixed_float16")
+    try:
+        layer = layers.FilterDetections(score_threshold=0.5, nms_threshold=0.5, max_detections=7)
+        regress = layers.RegressTranslation(INPUT_SIZE)
+    finally:
+        keras.mixed_precision.set_global_policy("float32")
+    assert layer.compute_dtype == regress.compute_dtype == "float32"
+    output = layer([boxes[None], scores[None], rotation[None], translation[None]])
+    np.testing.assert_array_equal(np.asarray(output["labels"])[0, :5], [label for _, label, _ in expected])
+    np.testing.assert_array_equal(np.asarray(output["translations"])[0, :5, 2], 1234.5)
+    assert np.asarray(output["boxes"]).dtype == np.float32
+
+
 def test_filter_detections_batched_and_vanilla():
     """Batch items are independent; without pose inputs only boxes, scores, labels come out."""
     boxes, scores, _, _, expected = _hand_made_detections()

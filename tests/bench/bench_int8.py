@@ -35,6 +35,8 @@ VARIANTS = {
     "int8-pose-heads-f32-mixed": (("decoding", "pose_heads"), {"preset": "mixed"}),
     # Only the backbone and the BiFPN in int8; every head subnet in float.
     "int8-subnets-f32": (("decoding", "pose_subnets", "class_box_subnets"), {}),
+    # The pose heads and the class and box subnets in float: backbone, BiFPN and pose subnets int8.
+    "int8-class-box-f32": (("decoding", "pose_heads", "class_box_subnets"), {}),
     # Regular convolutions in int8, the depthwise ones in float (AVX2 has no int8 depthwise advantage).
     "int8-no-depthwise": (("decoding", "pose_heads", "depthwise"), {}),
 }
