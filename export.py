@@ -194,7 +194,8 @@ def export_tflite(prediction_model, output, saved_model=None):
     return output
 
 
-def export_openvino(prediction_model, output, saved_model=None, precision="f32", calibration=None):
+def export_openvino(prediction_model, output, saved_model=None, precision="f32", calibration=None,
+                    accuracy_control=None):
     """Writes an OpenVINO IR (``output`` .xml plus its .bin, batch 1), converted from a SavedModel.
 
     OpenVINO reads the SavedModel's functional While loop (the padded NMS) directly; from the
@@ -208,6 +209,9 @@ def export_openvino(prediction_model, output, saved_model=None, precision="f32",
         precision (str): ``f32``; ``bf16`` (recorded as the IR's inference precision); ``int8``
             (quantised with NNCF, ``quantization.quantize_openvino``).
         calibration (Sequence[dict] | None): int8 calibration inputs (``quantization.calibration_inputs``).
+        accuracy_control (dict | None): int8 only: ``validation``, ``validation_fn`` and ``max_drop`` of
+            ``quantization.quantize_openvino_accuracy_aware`` (NNCF's accuracy-aware quantisation);
+            None quantises with the default float scopes alone.
 
     Returns:
         str: ``output``.
@@ -216,7 +220,9 @@ def export_openvino(prediction_model, output, saved_model=None, precision="f32",
     with _batch_one_saved_model(prediction_model, saved_model) as source:
         converted = openvino.convert_model(source)
         _make_top_k_unstable(converted)
-        if precision == "int8":
+        if precision == "int8" and accuracy_control:
+            converted = quantization.quantize_openvino_accuracy_aware(converted, calibration, **accuracy_control)
+        elif precision == "int8":
             converted = quantization.quantize_openvino(converted, calibration)
         else:
             quantization.set_inference_precision(converted, precision)
@@ -333,7 +339,7 @@ def resolve_output(output, export_format, weights=None):
 
 
 def export(prediction_model, export_format, output, saved_model=None, overwrite=False, precision="f32",
-           calibration=None):
+           calibration=None, accuracy_control=None):
     """Exports in one of ``FORMATS``, safely.
 
     The export is written to a temporary path beside ``output`` and renamed into place when
@@ -349,6 +355,7 @@ def export(prediction_model, export_format, output, saved_model=None, overwrite=
         overwrite (bool): replace an existing ``output`` of any kind.
         precision (str): one of ``quantization.FORMAT_PRECISIONS[export_format]``.
         calibration (Sequence[dict] | None): int8 calibration inputs.
+        accuracy_control (dict | None): int8 accuracy-aware quantisation (see :func:`export_openvino`).
 
     Returns:
         str: the written path.
@@ -360,7 +367,8 @@ def export(prediction_model, export_format, output, saved_model=None, overwrite=
     if export_format not in EXPORTERS:
         raise ValueError(f"unknown export format {export_format!r}; choose from {FORMATS}")
     quantization.check_precision(export_format, precision)
-    options = {"precision": precision, "calibration": calibration} if export_format == "openvino" else {}
+    options = {"precision": precision, "calibration": calibration, "accuracy_control": accuracy_control}
+    options = options if export_format == "openvino" else {}
     with outputs.atomic_output(output, lambda path: is_previous_export(path, export_format), overwrite) as staged:
         if export_format == "saved_model":
             export_saved_model(prediction_model, staged)
@@ -509,6 +517,14 @@ def _parse_args(argv):
     parser.add_argument("--calibration-size", type=int, default=quantization.DEFAULT_CALIBRATION_SIZE,
                         help="int8: calibration images, spread evenly over the training split (default: "
                              f"{quantization.DEFAULT_CALIBRATION_SIZE}, or all when fewer)")
+    parser.add_argument("--max-accuracy-drop", type=float, metavar="POINTS",
+                        help="int8: NNCF's accuracy-aware quantisation; quantisers go back to float, those that "
+                             "change the outputs most first, until the ADD(-S) of --validation-size training images "
+                             "is at most POINTS below f32's (e.g. 2). Default: plain quantisation with the README's "
+                             "float scopes")
+    parser.add_argument("--validation-size", type=int, default=quantization.DEFAULT_VALIDATION_SIZE,
+                        help="--max-accuracy-drop: training images, spread evenly, that score each candidate "
+                             "(default: %(default)s)")
     import generators
 
     # Only int8 reads a dataset (its calibration images), so the subcommand is optional here.
@@ -561,7 +577,7 @@ def main(argv=None):
     """Command-line entry point; returns 0 on success (parity included unless ``--no-verify``)."""
     args = _parse_args(argv)
     problem = quantization.arguments_problem(args.export_format, args.precision, args.dataset_type,
-                                             args.calibration_size)  # fmt: skip
+                                             args.calibration_size, args.max_accuracy_drop, args.validation_size)  # fmt: skip
     if problem:
         raise SystemExit(problem)
     # Output and inputs are checked before the model is built: a refusal costs no time.
@@ -582,11 +598,13 @@ def main(argv=None):
     verify_image, verify_camera = _verify_image(args.verify_image, prediction_model), None
     size = int(prediction_model.inputs[0].shape[1])
     calibration = quantization.calibration_from_arguments(args, size) if args.precision == "int8" else None
+    accuracy_control = (quantization.accuracy_control_from_arguments(args, size)
+                        if args.max_accuracy_drop is not None else None)  # fmt: skip
     if calibration and verify_image is None:  # a real image with objects in view beats noise
         verify_image, verify_camera = calibration[0]["image"][0], calibration[0]["camera_parameters"][0]
     start = time.perf_counter()
     export(prediction_model, args.export_format, output, overwrite=args.overwrite, precision=args.precision,
-           calibration=calibration)
+           calibration=calibration, accuracy_control=accuracy_control)
     print(f"exported {args.export_format} ({args.precision}) to {output} in {time.perf_counter() - start:.1f} s")
     copied = (runtime.copy_training_info(args.weights, output, precision=args.precision)
               or _write_converted_info(args.weights, output, prediction_model, args.precision))

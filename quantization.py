@@ -35,6 +35,9 @@ FORMAT_PRECISIONS = {
 INT8_FORMATS = tuple(name for name, precisions in FORMAT_PRECISIONS.items() if "int8" in precisions)
 # The issue's default: NNCF's own default subset size, enough for stable activation ranges.
 DEFAULT_CALIBRATION_SIZE = 300
+# Training images that score each candidate of the accuracy-aware quantisation (export.py
+# --max-accuracy-drop): 30 per object for the demo's three, as its test split has.
+DEFAULT_VALIDATION_SIZE = 90
 # The Concat layers that gather each head's raw per-anchor output keep their Keras names through
 # OpenVINO's conversion; its layout transformations rename the convolutions themselves
 # ("Transpose_42048"), so the float scopes are found in the graph from these anchors.
@@ -84,7 +87,8 @@ def check_precision(export_format, precision):
         )
 
 
-def arguments_problem(export_format, precision, dataset_type, calibration_size):
+def arguments_problem(export_format, precision, dataset_type, calibration_size, max_accuracy_drop=None,
+                      validation_size=None):
     """What is wrong with export.py's precision arguments, as its error message, or None.
 
     Args:
@@ -92,6 +96,8 @@ def arguments_problem(export_format, precision, dataset_type, calibration_size):
         precision (str): ``--precision``.
         dataset_type (str | None): the dataset subcommand, if any (int8's calibration images).
         calibration_size (int): ``--calibration-size``.
+        max_accuracy_drop (float | None): ``--max-accuracy-drop``, ADD(-S) points.
+        validation_size (int | None): ``--validation-size``.
 
     Returns:
         str | None: the message.
@@ -107,6 +113,13 @@ def arguments_problem(export_format, precision, dataset_type, calibration_size):
         return f"the {dataset_type} subcommand gives int8 its calibration images; --precision {precision} does not use it"
     if calibration_size < 1:
         return f"--calibration-size must be at least 1, got {calibration_size}"
+    if max_accuracy_drop is not None:
+        if precision != "int8":
+            return f"--max-accuracy-drop is for --precision int8, not {precision}"
+        if not 0.0 <= max_accuracy_drop <= 100.0:
+            return f"--max-accuracy-drop is ADD(-S) points in [0, 100], got {max_accuracy_drop}"
+        if validation_size is not None and validation_size < 1:
+            return f"--validation-size must be at least 1, got {validation_size}"
     return None
 
 
@@ -172,6 +185,25 @@ def calibration_from_arguments(args, input_size):
     print(f"int8: {len(inputs)} calibration images of {reader.size()} ({args.dataset_type} training split) "
           f"prepared in {time.perf_counter() - start:.1f} s")
     return inputs
+
+
+def accuracy_control_from_arguments(args, input_size):
+    """The accuracy-aware quantisation of a command line (``--max-accuracy-drop``, ``--validation-size``).
+
+    The candidates are scored on training images, not on the test split the result is reported on.
+
+    Returns:
+        dict: ``validation``, ``validation_fn`` and ``max_drop`` for :func:`quantize_openvino_accuracy_aware`.
+    """
+    import generators
+
+    reader = generators.create_generator(args, train=True, input_size=input_size, six_dof_augmentation=False,
+                                         color_augmentation=False, shuffle=False)  # fmt: skip
+    validation = validation_items(reader, args.validation_size)
+    print(f"int8: accuracy-aware, at most {args.max_accuracy_drop:g} ADD(-S) points lost on {len(validation)} "
+          f"{args.dataset_type} training images")
+    return {"validation": validation, "validation_fn": add_s_validation(reader, input_size, reader.translation_scale),
+            "max_drop": args.max_accuracy_drop / 100.0}
 
 
 # --------------------------------------------------------------------------- OpenVINO
@@ -304,6 +336,91 @@ def quantize_openvino(openvino_model, calibration, scopes=DEFAULT_FLOAT_SCOPES, 
     return nncf.quantize(
         openvino_model, nncf.Dataset(list(calibration)), subset_size=len(calibration), ignored_scope=scope,
         **nncf_options,
+    )  # fmt: skip
+
+
+def validation_items(reader, count):
+    """Images for accuracy-aware quantisation: ``{"index", "inputs"}`` per image, spread over ``reader``.
+
+    Args:
+        reader: a ``generators`` reader (not the test split that the result is reported on).
+        count (int): at most this many images.
+
+    Returns:
+        list[dict]: ``index`` into ``reader`` and ``inputs`` (:func:`network_inputs`).
+    """
+    return [{"index": int(index), "inputs": network_inputs(reader, index)}
+            for index in calibration_indices(reader.size(), count)]  # fmt: skip
+
+
+def add_s_validation(reader, input_size, translation_scale=None):
+    """``validation_fn`` for ``nncf.quantize_with_accuracy_control``: the ADD(-S) of a candidate model.
+
+    Each candidate is scored by the evaluator that ``evaluate.py`` runs, through
+    ``runtime.OpenVinoPredictor.from_compiled``, on the items of :func:`validation_items`.
+
+    Args:
+        reader: the reader the items index.
+        input_size (int): the network input side.
+        translation_scale (float | None): the dataset's translation scale.
+
+    Returns:
+        callable: ``(compiled_model, items) -> (ADD(-S) averaged over objects in [0, 1], None)``;
+        None lets NNCF rank the quantisers by the change of the model outputs.
+    """
+    from eval import evaluator
+
+    objects = evaluator.object_infos_from_reader(reader)
+
+    def validate(compiled_model, items):
+        predictor = runtime.OpenVinoPredictor.from_compiled(compiled_model, "NNCF candidate")
+        predictions, truths = [], []
+        for item in items:
+            truth = evaluator.ground_truth_record(reader, item["index"])
+            image = reader.load_image(item["index"])
+            predictions.append(evaluator.predict_image(predictor, image, truth["camera_matrix"], input_size,
+                                                       translation_scale))  # fmt: skip
+            truths.append(truth)
+        average = evaluator.evaluate_predictions(predictions, truths, objects)["average"]
+        return float(average[evaluator.MIXED_ADD_KEY]), None
+
+    return validate
+
+
+def quantize_openvino_accuracy_aware(openvino_model, calibration, validation, validation_fn, max_drop,
+                                     scopes=DEFAULT_FLOAT_SCOPES, max_iterations=None):  # fmt: skip
+    """``nncf.quantize_with_accuracy_control``: int8, then layers back to float until ADD(-S) holds.
+
+    NNCF quantises as :func:`quantize_openvino` does, scores the result and the f32 model with
+    ``validation_fn``, and while the drop exceeds ``max_drop`` returns the quantisers that change
+    the outputs most to float, one group at a time.
+
+    Args:
+        openvino_model (openvino.Model): the f32 IR.
+        calibration (Sequence[dict]): network inputs (:func:`calibration_inputs`).
+        validation (Sequence[dict]): :func:`validation_items`.
+        validation_fn (callable): :func:`add_s_validation`.
+        max_drop (float): the largest ADD(-S) drop accepted, absolute, in [0, 1] (0.02 = 2 points).
+        scopes (Iterable[str]): float scopes kept out of int8 from the start.
+        max_iterations (int | None): at most this many groups returned to float (None: no limit).
+
+    Returns:
+        openvino.Model: the quantised model.
+    """
+    nncf = _require_nncf()
+    from nncf.quantization.advanced_parameters import AdvancedAccuracyRestorerParameters
+
+    if not calibration or not validation:
+        raise QuantizationError("accuracy-aware int8 needs calibration and validation images; the dataset gave none")
+    nncf.set_log_level(logging.WARNING)
+    scope = nncf.IgnoredScope(names=float_node_names(openvino_model, scopes), validate=False)
+    restorer = AdvancedAccuracyRestorerParameters()
+    if max_iterations is not None:
+        restorer.max_num_iterations = int(max_iterations)
+    return nncf.quantize_with_accuracy_control(
+        openvino_model, nncf.Dataset(list(calibration)), nncf.Dataset(list(validation), lambda item: item["inputs"]),
+        validation_fn=validation_fn, max_drop=float(max_drop), subset_size=len(calibration), ignored_scope=scope,
+        advanced_accuracy_restorer_parameters=restorer,
     )  # fmt: skip
 
 

@@ -406,7 +406,22 @@ class OpenVinoPredictor(Predictor):
                   "PERFORMANCE_HINT": "LATENCY"}
         if threads:
             config["INFERENCE_NUM_THREADS"] = int(threads)
-        self._compiled = core.compile_model(model, "CPU", config)
+        self._attach(core.compile_model(model, "CPU", config), path)
+
+    @classmethod
+    def from_compiled(cls, compiled_model, path="<compiled OpenVINO model>"):
+        """A predictor over a model already compiled (NNCF's accuracy-aware quantisation hands these out).
+
+        Args:
+            compiled_model (openvino.CompiledModel): with the ``image`` and ``camera_parameters`` inputs.
+            path (str): a label for messages.
+        """
+        predictor = cls.__new__(cls)
+        predictor._attach(compiled_model, path)
+        return predictor
+
+    def _attach(self, compiled_model, path):
+        self._compiled = compiled_model
         self._request = self._compiled.create_infer_request()
         input_names = {port.get_any_name(): port for port in self._compiled.inputs}
         missing = [name for name in INPUT_NAMES if name not in input_names]

@@ -37,6 +37,11 @@ def test_only_openvino_takes_bf16_and_int8(export_format, precision):
     (["--format", "openvino", "--precision", "bf16", "occlusion", "data"], "does not use it"),
     (["--format", "openvino", "--precision", "int8", "--calibration-size", "0", "occlusion", "data"],
      "at least 1"),
+    (["--format", "openvino", "--precision", "bf16", "--max-accuracy-drop", "2"], "is for --precision int8"),
+    (["--format", "openvino", "--precision", "int8", "--max-accuracy-drop", "-1", "occlusion", "data"],
+     "points in \\[0, 100\\]"),
+    (["--format", "openvino", "--precision", "int8", "--max-accuracy-drop", "2", "--validation-size", "0",
+      "occlusion", "data"], "--validation-size must be at least 1"),
 ])  # fmt: skip
 def test_export_cli_refuses_precision_mistakes_before_loading_the_model(tmp_path, arguments, message):
     # The weights do not exist: the refusal must come first.
@@ -219,6 +224,38 @@ def test_int8_keeps_the_float_scopes_out_and_stays_close_to_f32(tmp_path):
         for name, tolerance in SMALL_INT8_TOLERANCE.items():
             error = np.linalg.norm(actual[name] - expected[name]) / np.linalg.norm(expected[name])
             assert 0.0 < error <= tolerance, name  # 0 would mean nothing was quantised
+
+
+def test_accuracy_aware_int8_returns_quantisers_to_float_until_the_metric_holds():
+    """nncf.quantize_with_accuracy_control over candidates run through OpenVinoPredictor.from_compiled:
+    the metric (minus the translation error against f32, computed here with NumPy) may drop by at
+    most max_drop, so some quantisers go back to float, and the result holds that bound (NNCF also
+    divides by the f32 metric, so the metric is 1 minus the error)."""
+    import openvino
+
+    core = openvino.Core()
+    f32 = runtime.OpenVinoPredictor.from_compiled(core.compile_model(_small_model(), "CPU"), "f32")
+    items = [{"index": index, "inputs": inputs} for index, inputs in enumerate(_small_inputs(4, seed=5))]
+    expected = [f32.predict(item["inputs"]["image"], item["inputs"]["camera_parameters"])["translations"] for item in items]
+    calls = []
+
+    def validate(compiled_model, validation):
+        predictor = runtime.OpenVinoPredictor.from_compiled(compiled_model, "candidate")
+        errors = [np.abs(predictor.predict(item["inputs"]["image"], item["inputs"]["camera_parameters"])["translations"]
+                         - expected[item["index"]]).mean() / np.abs(expected[item["index"]]).mean()
+                  for item in validation]  # fmt: skip
+        calls.append(float(np.mean(errors)))
+        return 1.0 - calls[-1], None
+
+    plain = quantization.quantize_openvino(_small_model(), _small_inputs(8), scopes=())
+    max_drop = 0.002
+    restored = quantization.quantize_openvino_accuracy_aware(_small_model(), _small_inputs(8), items, validate,
+                                                             max_drop=max_drop, scopes=())  # fmt: skip
+    assert calls[0] == pytest.approx(0.0, abs=1e-6)  # NNCF scores the f32 model first
+    assert max(calls) > max_drop  # the plain int8 model breaks the bound ...
+    final = validate(core.compile_model(restored, "CPU"), items)[0]
+    assert 1.0 - final <= max_drop  # ... the returned one holds it
+    assert 0 < len(_quantized_inputs(restored)) < len(_quantized_inputs(plain))
 
 
 def test_bf16_is_recorded_in_the_ir_and_used_unless_told_otherwise(tmp_path):

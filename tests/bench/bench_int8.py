@@ -39,6 +39,10 @@ VARIANTS = {
     "int8-class-box-f32": (("decoding", "pose_heads", "class_box_subnets"), {}),
     # Regular convolutions in int8, the depthwise ones in float (AVX2 has no int8 depthwise advantage).
     "int8-no-depthwise": (("decoding", "pose_heads", "depthwise"), {}),
+    # nncf.quantize_with_accuracy_control from the plain quantisation: quantisers go back to float
+    # until the ADD(-S) of --validation-size training images drops by at most --max-accuracy-drop.
+    "int8-accuracy-aware": (("decoding",), {"accuracy_aware": True}),
+    "int8-subnets-f32-accuracy-aware": (("decoding", "pose_subnets", "class_box_subnets"), {"accuracy_aware": True}),
 }
 # Issue 15's acceptance: int8 against Keras.
 MAX_AVERAGE_ADD_DROP = 2.0  # points of ADD(-S) [%], averaged over objects
@@ -63,6 +67,12 @@ def _parse_args(argv):
     parser.add_argument("--weights", required=True, help="the trained model (.weights.h5 with training_info.json, or .keras)")
     parser.add_argument("--output", required=True, help="folder for results.json, results.md, profiles and exports")
     parser.add_argument("--calibration-size", type=int, default=300, help="int8 calibration images (default: 300)")
+    parser.add_argument("--validation-size", type=int, default=90,
+                        help="training images scoring the accuracy-aware variants' candidates (default: 90)")
+    parser.add_argument("--max-accuracy-drop", type=float, default=2.0,
+                        help="ADD(-S) points the accuracy-aware variants may lose on those images (default: 2.0)")
+    parser.add_argument("--max-iterations", type=int, default=None,
+                        help="at most this many quantiser groups returned to float (default: no limit)")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads of every runtime (default: 2)")
     parser.add_argument("--runs", type=int, default=30, help="timed runs per model, interleaved (default: 30)")
     parser.add_argument("--variants", type=_variant_list, default=None,
@@ -101,10 +111,21 @@ def _exports(args, prediction_model, folder, variants, calibration):
         if args.rebuild or not path.is_file():
             start = time.perf_counter()
             model = openvino.Core().read_model(str(paths["OpenVINO f32"]))
-            quantized = quantization.quantize_openvino(model, calibration, patterns, **_nncf_options(options))
+            if options.get("accuracy_aware"):
+                quantized = _accuracy_aware(args, model, calibration, patterns, int(prediction_model.inputs[0].shape[1]))
+            else:
+                quantized = quantization.quantize_openvino(model, calibration, patterns, **_nncf_options(options))
             openvino.save_model(quantized, str(path), compress_to_fp16=False)
             print(f"{name}: quantised in {time.perf_counter() - start:.0f} s -> {path}", flush=True)
     return {name: str(path) for name, path in paths.items()}
+
+
+def _accuracy_aware(args, model, calibration, patterns, input_size):
+    import quantization
+
+    control = quantization.accuracy_control_from_arguments(args, input_size)
+    return quantization.quantize_openvino_accuracy_aware(model, calibration, scopes=patterns,
+                                                         max_iterations=args.max_iterations, **control)  # fmt: skip
 
 
 def _nncf_options(options):
