@@ -14,9 +14,12 @@ $(STAMP): setup.py
 
 venv: $(STAMP)
 
-# pytest exits 5 when it collects nothing; that must not pass as green.
+# pytest exits 5 when it collects nothing; that must not pass as green. The test files run on
+# TEST_WORKERS processes (pytest-xdist; one file stays on one process, so module fixtures are built
+# once); TEST_WORKERS=0 runs them in this process. The slowest tests are listed at the end.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	TF_CPP_MIN_LOG_LEVEL=3 $(PY) -m pytest -q -ra tests; rc=$$?; \
+	TF_CPP_MIN_LOG_LEVEL=3 $(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile --durations=15 tests; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "no tests collected: failing"; exit 1; fi; exit $$rc
 
 demo: $(STAMP)

@@ -21,7 +21,9 @@ INSTALL_REQUIRES = [
 ]
 
 EXTRAS_REQUIRE = {
-    "dev": ["pytest>=8,<10", "ruff>=0.17,<0.18"],
+    # pytest-xdist: make test runs the test files on two processes (most tests are single-threaded
+    # Python: graph building, tracing, conversion).
+    "dev": ["pytest>=8,<10", "pytest-xdist>=3.6,<4", "ruff>=0.17,<0.18"],
     # Export converters and runtimes (export.py, inference.py on exported models); all from PyPI.
     # nncf: export.py --precision int8 (post-training quantisation of the OpenVINO IR).
     "deploy": ["tf2onnx==1.17.0", "onnx==1.23.2", "onnxruntime==1.32.0", "openvino==2026.4.1", "nncf==3.4.0"],

@@ -30,3 +30,18 @@ def lmo_sample():
     if not (LMO_SAMPLE / "linemod_preprocessed").is_dir():
         pytest.skip(f"real sample data not found at {LMO_SAMPLE}")
     return LMO_SAMPLE
+
+
+# `make test` runs the files on two pytest-xdist workers, one file per worker at a time, in
+# collection order. The slowest files (measured with --durations on 2 cores) go first, so that the
+# two workers finish together instead of one running a long file alone at the end.
+SLOWEST_FIRST = (
+    "test_evaluate.py", "test_export.py", "test_custom_objects.py", "test_train.py", "test_resume.py",
+    "test_cli_errors.py", "test_original_weights.py", "test_inference.py", "test_serialization.py",
+    "test_gpu_check.py", "test_benchmark.py", "test_model.py",
+)  # fmt: skip
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: index for index, name in enumerate(SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order

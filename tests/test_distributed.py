@@ -60,6 +60,7 @@ def _state(run_dir):
         return json.load(file)
 
 
+@pytest.mark.large  # ~2 min on 2 cores (a MirroredStrategy over two logical CPUs in a subprocess)
 def test_mirrored_strategy_trains_two_steps_on_two_logical_cpus(dataset, tmp_path):
     output = _run([sys.executable, "-c", MIRRORED_DRIVER, json.dumps(_argv(tmp_path, dataset, "mirrored", "--run-eagerly"))])
     assert "REPLICAS 2" in output

@@ -180,6 +180,13 @@ def exports(calibrated, stable_threshold, tmp_path_factory):
     return get
 
 
+@pytest.fixture(scope="module")
+def keras_results(calibrated, stable_threshold):
+    """evaluate.py on the Keras weights: the reference every export is held to (run once)."""
+    root, weights = calibrated
+    return _evaluate(weights, root, stable_threshold)
+
+
 def _evaluate(weights, root, threshold, *extra):
     return evaluate.main(["--weights", str(weights), "--no-progress", "--score-threshold", str(threshold), *extra,
                           "occlusion", root])  # fmt: skip
@@ -214,12 +221,12 @@ def _assert_same_results(reference, candidate):
     pytest.param("openvino", marks=pytest.mark.large),
     pytest.param("tflite", marks=pytest.mark.large),
 ])  # fmt: skip
-def test_evaluate_scores_exports_like_the_keras_weights(calibrated, exports, stable_threshold, export_format, capsys):
+def test_evaluate_scores_exports_like_the_keras_weights(calibrated, keras_results, exports, stable_threshold,
+                                                        export_format, capsys):  # fmt: skip
     """One evaluator over every runtime: each export scores what the Keras weights do."""
-    root, weights = calibrated
-    reference = _evaluate(weights, root, stable_threshold)
-    assert any(summary["num_detected"] for summary in reference["per_object"].values())
-    _assert_same_results(reference, _evaluate(exports(export_format), root, stable_threshold))
+    root, _ = calibrated
+    assert any(summary["num_detected"] for summary in keras_results["per_object"].values())
+    _assert_same_results(keras_results, _evaluate(exports(export_format), root, stable_threshold))
     assert "ADD(-S) [%]" in capsys.readouterr().out
 
 

@@ -1,6 +1,7 @@
 """Every export format loads back and matches the Keras model; exported models run inference."""
 import json
 import pathlib
+import shutil
 
 import cv2
 import numpy as np
@@ -203,14 +204,19 @@ def _models_info(folder):
     return path
 
 
-def test_export_replaces_only_with_overwrite_and_keeps_the_old_export_on_failure(calibrated, monkeypatch):
+def test_export_replaces_only_with_overwrite_and_keeps_the_old_export_on_failure(calibrated, saved_model_export,
+                                                                                  monkeypatch):  # fmt: skip
     folder = calibrated["folder"] / "users_folder"
     folder.mkdir()
     (folder / "notes.txt").write_text("precious")
     with pytest.raises(outputs.OutputError, match="users_folder"):
         export.export(calibrated["model"], "saved_model", str(folder))
     assert (folder / "notes.txt").read_text() == "precious"
+    # The SavedModel writer itself is tested above; here a copy of its export stands in for it
+    # (export.export's staging and replacing are what is checked).
+    monkeypatch.setattr(export, "export_saved_model", lambda model, path: shutil.copytree(saved_model_export, path))
     export.export(calibrated["model"], "saved_model", str(folder), overwrite=True)
+    assert not (folder / "notes.txt").exists()
     assert export.is_previous_export(str(folder), "saved_model")
     before = sorted(p.name for p in folder.iterdir())
 

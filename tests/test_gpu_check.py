@@ -39,11 +39,9 @@ def test_dry_mode_json_has_every_section_with_sane_values(dry_run):
     assert set(training) == {(1, "float32"), (2, "mixed_float16")}
     for entry in training.values():
         assert entry["peak_gpu_memory_mib"] is None  # no GPU: no memory figure rather than a made-up one
-        if entry["error"] is None:
-            assert entry["steps_per_s"] > 0 and math.isfinite(entry["loss"])
-        else:  # a configuration that fails is recorded (and reported), never a crash of the check
-            assert entry["policy"] == "mixed_float16" and entry["steps_per_s"] is None
-    assert training[1, "float32"]["error"] is None
+        # Both policies train (the decoding layers stay float32 under mixed_float16).
+        assert entry["error"] is None, entry["error"]
+        assert entry["steps_per_s"] > 0 and math.isfinite(entry["loss"])
     loss = result["xla"]["loss"]
     assert loss["status"] in ("works", "fails", "differs") and math.isfinite(loss["graph_loss"])
     if loss["status"] == "works":

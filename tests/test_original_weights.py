@@ -263,8 +263,10 @@ def test_converter_cli_refuses_bad_input_with_one_line(fixture, tmp_path):
     assert result.returncode == 1 and "Traceback" not in result.stderr and "bad.h5: not an HDF5 file" in result.stderr
 
 
+# Every format is large (a φ=0 export at 512 is ~100 s on 2 cores): CI keeps the Keras parity above,
+# and tests/test_export.py checks each format's parity with Keras on a model of ours.
 @pytest.mark.parametrize("export_format", [
-    "saved_model",
+    pytest.param("saved_model", marks=pytest.mark.large),
     pytest.param("onnx", marks=pytest.mark.large),
     pytest.param("openvino", marks=pytest.mark.large),
 ])  # fmt: skip
