@@ -56,11 +56,10 @@ FLOAT_SCOPES = {
     "class_box_subnets": "every node of the class and box subnets",
     "depthwise": "every depthwise convolution (GroupConvolution), wherever it is",
 }
-# Kept in float by export.py --precision int8. Measured on make demo's model (README, int8): with
-# the pose heads in int8 the mean translation error went from 35 mm (f32) to 410 mm, with them in
-# float 16.5 mm; NNCF leaves the decoding unquantised anyway. Neither keeps the detections (2 of 90:
-# the class scores fall below the threshold), so int8 is not yet accurate here.
-DEFAULT_FLOAT_SCOPES = ("decoding", "pose_heads")
+# Kept in float by export.py --precision int8: every head subnet, so the EfficientNet backbone and
+# the BiFPN run in int8. The most accurate fixed mix measured on make demo's model; with the pose
+# subnets in int8 the t_z regression breaks first (the README's int8 section has the table).
+DEFAULT_FLOAT_SCOPES = ("decoding", "pose_subnets", "class_box_subnets")
 # Parity of a low-precision export against Keras: detections scoring within this band above the
 # threshold are not required on the other side (int8 moves scores by ~1e-2, far above f32 noise).
 LOW_PRECISION_SCORE_MARGIN = 0.05

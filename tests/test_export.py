@@ -63,8 +63,8 @@ def _check_parity(calibrated, path, backend):
 
 @pytest.fixture(scope="module")
 def saved_model_export(calibrated):
-    """export.py's command line on a .weights.h5 with its training_info.json (parity checked by
-    export.py itself on the calibration image)."""
+    """export.py's command line on a .weights.h5 with its training_info.json. ``--no-verify``: the
+    parity is checked by the tests below (export.py's own check runs in the custom-objects walk-through)."""
     snapshots = calibrated["folder"] / "snapshots"
     snapshots.mkdir()
     weights = snapshots / "phi_0_test_best.weights.h5"
@@ -75,8 +75,7 @@ def saved_model_export(calibrated):
         "models_info_path": None, "translation_scale": 1000.0,
     }))  # fmt: skip
     output = calibrated["folder"] / "exported" / "saved_model"
-    code = export.main(["--weights", str(weights), "--format", "saved_model", "--output", str(output),
-                        "--verify-image", str(calibrated["images"] / "0001.png")])
+    code = export.main(["--weights", str(weights), "--format", "saved_model", "--output", str(output), "--no-verify"])
     assert code == 0
     return str(output)
 
