@@ -175,15 +175,20 @@ def calibration_from_arguments(args, input_size):
     """
     import time
 
-    import generators
-
-    reader = generators.create_generator(args, train=True, input_size=input_size, six_dof_augmentation=False,
-                                         color_augmentation=False, shuffle=False)  # fmt: skip
+    reader = _training_reader(args, input_size)
     start = time.perf_counter()
     inputs = calibration_inputs(reader, args.calibration_size)
     print(f"int8: {len(inputs)} calibration images of {reader.size()} ({args.dataset_type} training split) "
           f"prepared in {time.perf_counter() - start:.1f} s")
     return inputs
+
+
+def _training_reader(args, input_size):
+    """The dataset subcommand's training split as the predictor sees it: no augmentation, in order."""
+    import generators
+
+    return generators.create_generator(args, train=True, input_size=input_size, six_dof_augmentation=False,
+                                       color_augmentation=False, shuffle=False)  # fmt: skip
 
 
 def accuracy_control_from_arguments(args, input_size):
@@ -194,10 +199,7 @@ def accuracy_control_from_arguments(args, input_size):
     Returns:
         dict: ``validation``, ``validation_fn`` and ``max_drop`` for :func:`quantize_openvino_accuracy_aware`.
     """
-    import generators
-
-    reader = generators.create_generator(args, train=True, input_size=input_size, six_dof_augmentation=False,
-                                         color_augmentation=False, shuffle=False)  # fmt: skip
+    reader = _training_reader(args, input_size)
     validation = validation_items(reader, args.validation_size)
     print(f"int8: accuracy-aware, at most {args.max_accuracy_drop:g} ADD(-S) points lost on {len(validation)} "
           f"{args.dataset_type} training images")
@@ -339,16 +341,23 @@ def quantize_openvino(openvino_model, calibration, scopes=DEFAULT_FLOAT_SCOPES, 
 
 
 def validation_items(reader, count):
-    """Images for accuracy-aware quantisation: ``{"index", "inputs"}`` per image, spread over ``reader``.
+    """Images for accuracy-aware quantisation, spread over ``reader``, read once.
+
+    NNCF scores every candidate on these items, so the image and its ground truth are loaded here
+    and not again per candidate.
 
     Args:
         reader: a ``generators`` reader (not the test split that the result is reported on).
         count (int): at most this many images.
 
     Returns:
-        list[dict]: ``index`` into ``reader`` and ``inputs`` (:func:`network_inputs`).
+        list[dict]: ``inputs`` (:func:`network_inputs`, what NNCF feeds the model), ``image`` (the
+        decoded image) and ``truth`` (``evaluator.ground_truth_record``).
     """
-    return [{"index": int(index), "inputs": network_inputs(reader, index)}
+    from eval import evaluator
+
+    return [{"inputs": network_inputs(reader, index), "image": reader.load_image(index),
+             "truth": evaluator.ground_truth_record(reader, index)}
             for index in calibration_indices(reader.size(), count)]  # fmt: skip
 
 
@@ -359,7 +368,7 @@ def add_s_validation(reader, input_size, translation_scale=None):
     ``runtime.OpenVinoPredictor.from_compiled``, on the items of :func:`validation_items`.
 
     Args:
-        reader: the reader the items index.
+        reader: the reader the items come from (its objects).
         input_size (int): the network input side.
         translation_scale (float | None): the dataset's translation scale.
 
@@ -373,13 +382,9 @@ def add_s_validation(reader, input_size, translation_scale=None):
 
     def validate(compiled_model, items):
         predictor = runtime.OpenVinoPredictor.from_compiled(compiled_model, "NNCF candidate")
-        predictions, truths = [], []
-        for item in items:
-            truth = evaluator.ground_truth_record(reader, item["index"])
-            image = reader.load_image(item["index"])
-            predictions.append(evaluator.predict_image(predictor, image, truth["camera_matrix"], input_size,
-                                                       translation_scale))  # fmt: skip
-            truths.append(truth)
+        truths = [item["truth"] for item in items]
+        predictions = [evaluator.predict_image(predictor, item["image"], item["truth"]["camera_matrix"], input_size,
+                                               translation_scale) for item in items]  # fmt: skip
         average = evaluator.evaluate_predictions(predictions, truths, objects)["average"]
         return float(average[evaluator.MIXED_ADD_KEY]), None
 
