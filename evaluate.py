@@ -114,10 +114,9 @@ def resolve_settings(args):
     phi = args.phi if args.phi is not None else (config.phi if config else 0)
     input_size = args.input_size if args.input_size is not None else (config.input_size if config else None)
     input_size = run_config.resolve_input_size(phi, input_size)
-    threshold = args.score_threshold
-    if threshold is None:
-        threshold = config.score_threshold if config else run_config.DEFAULT_SCORE_THRESHOLD
-    return phi, int(input_size), float(threshold)
+    # None: the model's own, decided by runtime.load_predictor (the training run's, else the default
+    # for Keras weights; the run's or the export's NMS threshold for an export).
+    return phi, int(input_size), args.score_threshold
 
 
 def load_prediction_model(weights, phi, num_classes, input_size, score_threshold):
@@ -411,6 +410,7 @@ def main(argv=None):
         six_dof_augmentation=False, color_augmentation=False, shuffle=False,
     )  # fmt: skip
     prediction_model = load_prediction_model(args.weights, phi, reader.num_classes(), input_size, score_threshold)
+    score_threshold = prediction_model.effective_score_threshold
     objects = evaluator.object_infos_from_reader(reader)
     bop_scores = None
     if args.dataset_type == "bop":

@@ -54,6 +54,10 @@ PARITY_RTOL = 1e-3
 # ~1e-6 here; a trained model's scores rarely fall in such a band).
 SCORE_TIE_MARGIN = 1e-5
 DEFAULT_EXTENSIONS = {"saved_model": "", "tflite": ".tflite", "onnx": ".onnx", "openvino": ".xml"}
+# The NMS score threshold an export keeps by default (or the model's, when lower): low, so that
+# every runtime can serve the thresholds users ask for (runtime.Predictor applies them), yet high
+# enough that NMS does not process every candidate.
+EXPORT_SCORE_THRESHOLD = 0.01
 
 
 class ExportError(RuntimeError):
@@ -105,6 +109,9 @@ def export_saved_model(prediction_model, output, batch_size=None):
     prediction_model = model_lib.fold_batch_normalization(prediction_model)
     archive = keras.export.ExportArchive()
     archive.track(prediction_model)
+    threshold = keras.Variable(runtime.get_score_threshold(prediction_model), trainable=False,
+                               name=runtime.EXPORT_THRESHOLD_KEY)  # fmt: skip
+    archive.add_variable_collection(runtime.EXPORT_THRESHOLD_KEY, [threshold])
     function = serving_function(prediction_model, batch_size)
     archive.add_endpoint("serving_default", function)
     archive.write_out(output, verbose=False)
@@ -168,6 +175,10 @@ def export_onnx(prediction_model, output, saved_model=None, opset=ONNX_OPSET):
             tensors_to_rename=renames,
             output_path=output,
         )
+    onnx = _require("onnx")
+    proto = onnx.load(output)
+    onnx.helper.set_model_props(proto, {runtime.EXPORT_THRESHOLD_KEY: repr(runtime.get_score_threshold(prediction_model))})
+    onnx.save(proto, output)
     return output
 
 
@@ -190,8 +201,23 @@ def export_tflite(prediction_model, output, saved_model=None):
         converter.target_spec.supported_ops = [tf.lite.OpsSet.TFLITE_BUILTINS, tf.lite.OpsSet.SELECT_TF_OPS]
         flatbuffer = converter.convert()
     with open(output, "wb") as file:
-        file.write(flatbuffer)
+        file.write(_with_tflite_threshold(flatbuffer, runtime.get_score_threshold(prediction_model)))
     return output
+
+
+def _with_tflite_threshold(flatbuffer, score_threshold):
+    """The flatbuffer with the NMS score threshold in its metadata (``runtime.tflite_recorded_threshold``)."""
+    from tensorflow.lite.python import schema_py_generated as schema
+    from tensorflow.lite.tools import flatbuffer_utils
+
+    model = flatbuffer_utils.convert_bytearray_to_object(bytearray(flatbuffer))
+    buffer = schema.BufferT()
+    buffer.data = np.frombuffer(repr(float(score_threshold)).encode(), np.uint8)
+    model.buffers.append(buffer)
+    entry = schema.MetadataT()
+    entry.name, entry.buffer = runtime.EXPORT_THRESHOLD_KEY, len(model.buffers) - 1
+    model.metadata = [*(model.metadata or []), entry]
+    return bytes(flatbuffer_utils.convert_object_to_bytearray(model))
 
 
 def export_openvino(prediction_model, output, saved_model=None, precision="f32", calibration=None,
@@ -226,6 +252,7 @@ def export_openvino(prediction_model, output, saved_model=None, precision="f32",
             converted = quantization.quantize_openvino(converted, calibration)
         else:
             quantization.set_inference_precision(converted, precision)
+        converted.set_rt_info(repr(runtime.get_score_threshold(prediction_model)), list(runtime.OPENVINO_THRESHOLD_RT_INFO))
         # Weights stay f32: compressing them to f16 would cost the 1e-3 parity with Keras.
         openvino.save_model(converted, output, compress_to_fp16=False)
     return output
@@ -474,10 +501,11 @@ def verify(prediction_model, path, export_format, threads=None, image=None, prec
         dict: see :func:`compare_outputs` (and ``max_absolute_error`` below f32).
     """
     keras_predictor = runtime.KerasPredictor(prediction_model)
-    exported = runtime.load_predictor(path, backend=export_format, threads=threads)
+    threshold = runtime.get_score_threshold(prediction_model)
+    # At the graph's own threshold: every detection the export can give is compared.
+    exported = runtime.load_predictor(path, backend=export_format, threads=threads, score_threshold=threshold)
     image, default_camera = parity_inputs(keras_predictor.input_size, image=image)
     camera = default_camera if camera is None else np.asarray(camera, np.float32).reshape(1, 6)
-    threshold = runtime.get_score_threshold(prediction_model)
     reference, candidate = keras_predictor.predict(image, camera), exported.predict(image, camera)
     if precision != "f32":
         try:
@@ -506,7 +534,9 @@ def _parse_args(argv):
     parser.add_argument("--num-classes", type=int, help="number of classes, for weights files")
     parser.add_argument("--input-size", type=int, help="input side S, for weights files (default: φ's)")
     parser.add_argument("--score-threshold", type=float,
-                        help="score threshold baked into the exported NMS (default: the model's)")
+                        help="the lowest score threshold the export can serve: the threshold of its NMS (default: "
+                             f"{EXPORT_SCORE_THRESHOLD}, or the model's when lower). Evaluate and inference apply "
+                             "their own --score-threshold (default: the training run's) on top of it, as on Keras")
     parser.add_argument("--no-verify", action="store_true", help="skip the parity check against Keras")
     parser.add_argument("--verify-image", help="image for the parity check (default: reproducible noise)")
     parser.add_argument("--threads", type=int, help="CPU threads for the parity check")
@@ -541,7 +571,7 @@ def _default_output(weights, export_format):
     return stem + ("_saved_model" if export_format == "saved_model" else "") + DEFAULT_EXTENSIONS[export_format]
 
 
-def _write_converted_info(weights, output, prediction_model, precision=None):
+def _write_converted_info(weights, output, prediction_model, score_threshold, precision=None):
     """The ``training_info.json`` of an export made straight from one of the original's ``.h5`` files."""
     import convert_weights
 
@@ -556,7 +586,7 @@ def _write_converted_info(weights, output, prediction_model, precision=None):
     target = os.path.join(folder, run_config.FILENAME)
     if os.path.exists(target):
         return None
-    return config.replace(score_threshold=runtime.get_score_threshold(prediction_model), precision=precision).write(target)
+    return config.replace(score_threshold=float(score_threshold), precision=precision).write(target)
 
 
 def _verify_image(path, prediction_model):
@@ -595,6 +625,10 @@ def main(argv=None):
         )
     except (runtime.ModelLoadError, FileNotFoundError) as error:
         raise SystemExit(f"--weights: {error}") from error
+    run_threshold = runtime.get_score_threshold(prediction_model)
+    graph_threshold = (min(EXPORT_SCORE_THRESHOLD, run_threshold) if args.score_threshold is None
+                       else args.score_threshold)  # fmt: skip
+    runtime.set_score_threshold(prediction_model, graph_threshold)
     verify_image, verify_camera = _verify_image(args.verify_image, prediction_model), None
     size = int(prediction_model.inputs[0].shape[1])
     calibration = quantization.calibration_from_arguments(args, size) if args.precision == "int8" else None
@@ -606,8 +640,10 @@ def main(argv=None):
     export(prediction_model, args.export_format, output, overwrite=args.overwrite, precision=args.precision,
            calibration=calibration, accuracy_control=accuracy_control)
     print(f"exported {args.export_format} ({args.precision}) to {output} in {time.perf_counter() - start:.1f} s")
-    copied = (runtime.copy_training_info(args.weights, output, precision=args.precision)
-              or _write_converted_info(args.weights, output, prediction_model, args.precision))
+    # The copy keeps the run's threshold as the default the predictors apply (never below the graph's).
+    served = max(run_threshold, graph_threshold)
+    copied = (runtime.copy_training_info(args.weights, output, precision=args.precision, score_threshold=served)
+              or _write_converted_info(args.weights, output, prediction_model, served, args.precision))
     if copied:
         print(f"wrote the model's metadata to {copied}")
     if not args.no_verify:

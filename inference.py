@@ -606,8 +606,9 @@ def build_parser():
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing --output folder whatever it holds")
     parser.add_argument("--score-threshold", type=float,
-                        help=f"minimum detection score (default: the training run's, else {run_config.DEFAULT_SCORE_THRESHOLD}; an exported "
-                             "model's NMS keeps the threshold it was exported with, so this can only raise it)")
+                        help=f"minimum detection score, the same on every backend (default: the training run's, else "
+                             f"{run_config.DEFAULT_SCORE_THRESHOLD}); an export refuses one below its own NMS threshold "
+                             "(export.py --score-threshold)")
     parser.add_argument("--phi", type=int, choices=range(8), metavar="{0..7}",
                         help="φ of a .weights.h5 file (default: training_info.json)")
     parser.add_argument("--num-classes", type=int, help="classes of a .weights.h5 file (default: training_info.json)")

@@ -38,6 +38,16 @@ BACKENDS = ("keras", "saved_model", "onnx", "openvino", "tflite")
 # OpenVINO picks bf16 on CPUs with AMX/AVX512-BF16 unless told otherwise; bf16 loses the 1e-3
 # pose parity with Keras, so f32 is the default and bf16 is opt-in.
 OPENVINO_DEFAULT_PRECISION = "f32"
+# Where an export records the score threshold of its NMS (export.py): the lowest threshold it can
+# serve. ONNX keeps it in metadata_props, OpenVINO in rt_info, TFLite in the flatbuffer's metadata,
+# a SavedModel as a variable collection. A Predictor applies any higher requested threshold itself.
+EXPORT_THRESHOLD_KEY = "efficientpose_score_threshold"
+OPENVINO_THRESHOLD_RT_INFO = ("efficientpose", "score_threshold")
+# Detections a threshold removes become padding, as FilterDetections pads: label -1, score -1.
+PADDING_LABEL = -1
+PADDING_SCORE = -1.0
+# Thresholds this close count as equal (the recorded value went through float32 and text).
+THRESHOLD_TOLERANCE = 1e-6
 # Where export.py records an IR's inference precision (``--precision bf16``) in its rt_info;
 # OpenVinoPredictor uses it unless told a precision.
 OPENVINO_PRECISION_RT_INFO = ("runtime_options", "INFERENCE_PRECISION_HINT")
@@ -45,6 +55,35 @@ OPENVINO_PRECISION_RT_INFO = ("runtime_options", "INFERENCE_PRECISION_HINT")
 
 class ModelLoadError(ValueError):
     """A weights file or exported model cannot be used; the message names the file."""
+
+
+def apply_score_threshold(outputs, score_threshold):
+    """Drops the detections scoring below ``score_threshold`` (they become padding).
+
+    NMS run at a lower threshold keeps the same detections above a higher one, in the same order
+    (greedy NMS never lets a lower-scored box suppress a higher one, and candidates are chosen
+    before the threshold), so this gives an export the detections its graph would give at
+    ``score_threshold``.
+
+    Args:
+        outputs (dict[str, np.ndarray]): batched predictor outputs (``scores`` (B, D) sorted
+            descending per image, padded with label -1).
+        score_threshold (float): minimum score kept.
+
+    Returns:
+        dict[str, np.ndarray]: the same keys and shapes.
+    """
+    keep = (np.asarray(outputs["labels"]) >= 0) & (np.asarray(outputs["scores"]) >= score_threshold)
+    result = {}
+    for name, value in outputs.items():
+        value = np.asarray(value)
+        if name == "labels":
+            result[name] = np.where(keep, value, PADDING_LABEL).astype(value.dtype)
+        elif name == "scores":
+            result[name] = np.where(keep, value, PADDING_SCORE).astype(value.dtype)
+        else:
+            result[name] = value * keep.reshape(keep.shape + (1,) * (value.ndim - keep.ndim)).astype(value.dtype)
+    return result
 
 
 def backend_for_path(path):
@@ -169,10 +208,41 @@ class Predictor:
     """
 
     backend = None
+    # The score threshold in the model's own NMS (None: not recorded) and the one ``predict``
+    # applies on top of it (None: the graph's alone); see :func:`load_predictor`.
+    graph_score_threshold = None
+    score_threshold = None
 
     def __init__(self, path, input_size):
         self.path = os.fspath(path)
         self.input_size = int(input_size)
+
+    @property
+    def effective_score_threshold(self):
+        """The score threshold ``predict`` keeps detections at (None: unknown, an old export's)."""
+        return self.score_threshold if self.score_threshold is not None else self.graph_score_threshold
+
+    def request_score_threshold(self, score_threshold):
+        """Makes ``predict`` keep only detections scoring at least ``score_threshold``.
+
+        Args:
+            score_threshold (float | None): None keeps the graph's threshold alone.
+
+        Raises:
+            ModelLoadError: the threshold is below the one in the model's NMS, which cannot give
+                detections under it (the message names both and how to export a lower one).
+        """
+        if score_threshold is None:
+            self.score_threshold = None
+            return
+        graph = self.graph_score_threshold
+        if graph is not None and score_threshold < graph - THRESHOLD_TOLERANCE:
+            raise ModelLoadError(
+                f"{self.path}: score threshold {score_threshold:g} is below the export's own NMS score threshold "
+                f"{graph:g}; the export cannot give detections under it. Export the model again with "
+                f"`export.py --score-threshold {score_threshold:g}`, or use its Keras weights"
+            )
+        self.score_threshold = float(score_threshold)
 
     def predict(self, image, camera_parameters):
         """Runs the model.
@@ -186,7 +256,10 @@ class Predictor:
             ``rotations`` (B, D, 3), ``translations`` (B, D, 3).
         """
         image, camera_parameters = _as_inputs(image, camera_parameters)
-        return _normalise_outputs(self._run(image, camera_parameters))
+        outputs = _normalise_outputs(self._run(image, camera_parameters))
+        if self.score_threshold is not None:
+            outputs = apply_score_threshold(outputs, self.score_threshold)
+        return outputs
 
     def _run(self, image, camera_parameters):
         raise NotImplementedError
@@ -229,6 +302,14 @@ class KerasPredictor(Predictor):
         self.model = model_lib.fold_batch_normalization(model) if fold_batch_norm else model
         self.fixed_batch = bool(fixed_batch)
         self._functions = {}  # batch size (None: free) -> traced tf.function
+        self.graph_score_threshold = get_score_threshold(self.model) if _has_filter_layer(self.model) else None
+
+    def request_score_threshold(self, score_threshold):
+        """A Keras model takes any threshold: it goes into its own NMS (retraced on next use)."""
+        if score_threshold is not None and self.graph_score_threshold is not None:
+            set_score_threshold(self.model, score_threshold)
+            self.graph_score_threshold = float(score_threshold)
+            self._functions.clear()
 
     def function_for(self, batch_size):
         """The traced function that runs a batch of ``batch_size`` images (traced on first use).
@@ -335,6 +416,9 @@ class SavedModelPredictor(Predictor):
         if missing:
             raise ModelLoadError(f"{path}: serving signature lacks input(s) {missing} (has {sorted(specs)})")
         super().__init__(path, specs["image"].shape[1])
+        recorded = getattr(loaded, EXPORT_THRESHOLD_KEY, None)
+        if recorded:
+            self.graph_score_threshold = float(recorded[0].numpy())
 
     def _run(self, image, camera_parameters):
         outputs = self._signature(image=self._tf.constant(image), camera_parameters=self._tf.constant(camera_parameters))
@@ -371,6 +455,9 @@ class OnnxPredictor(Predictor):
         self._output_names = [node.name for node in self._session.get_outputs()]
         self._batch = inputs["image"].shape[0] if isinstance(inputs["image"].shape[0], int) else None
         super().__init__(path, inputs["image"].shape[1])
+        recorded = self._session.get_modelmeta().custom_metadata_map.get(EXPORT_THRESHOLD_KEY)
+        if recorded is not None:
+            self.graph_score_threshold = float(recorded)
 
     def _run(self, image, camera_parameters):
         values = self._session.run(self._output_names, {"image": image, "camera_parameters": camera_parameters})
@@ -407,6 +494,9 @@ class OpenVinoPredictor(Predictor):
         if threads:
             config["INFERENCE_NUM_THREADS"] = int(threads)
         self._attach(core.compile_model(model, "CPU", config), path)
+        key = list(OPENVINO_THRESHOLD_RT_INFO)
+        if model.has_rt_info(key):
+            self.graph_score_threshold = float(model.get_rt_info(key).astype(str))
 
     @classmethod
     def from_compiled(cls, compiled_model, path="<compiled OpenVINO model>"):
@@ -497,6 +587,7 @@ class TFLitePredictor(Predictor):
             raise ModelLoadError(f"{path}: TFLite signature lacks input(s) {missing} (has {sorted(details)})")
         self._batch = int(details["image"]["shape"][0])
         super().__init__(path, details["image"]["shape"][1])
+        self.graph_score_threshold = tflite_recorded_threshold(path)
 
     def _run(self, image, camera_parameters):
         if image.shape[0] != self._batch:
@@ -508,6 +599,20 @@ class TFLitePredictor(Predictor):
         """The interpreter's thread count (the interpreter cannot be asked; -1 is its own choice)
         and TensorFlow's pools, which run the Flex (TensorFlow) ops of the graph."""
         return {"tflite_num_threads": self._threads if self._threads else -1, **tensorflow_thread_settings()}
+
+
+def tflite_recorded_threshold(path):
+    """The NMS score threshold a ``.tflite`` file records in its flatbuffer metadata, or None."""
+    from tensorflow.lite.python import schema_py_generated as schema
+
+    with open(path, "rb") as file:
+        flatbuffer = bytearray(file.read())
+    model = schema.Model.GetRootAs(flatbuffer, 0)
+    for index in range(model.MetadataLength()):
+        entry = model.Metadata(index)
+        if entry.Name() is not None and entry.Name().decode() == EXPORT_THRESHOLD_KEY:
+            return float(model.Buffers(entry.Buffer()).DataAsNumpy().tobytes().decode())
+    return None
 
 
 def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_threshold=None, pose_heads=True):
@@ -616,6 +721,12 @@ def _filter_layer(prediction_model):
     return found[0]
 
 
+def _has_filter_layer(prediction_model):
+    from layers import FilterDetections
+
+    return any(isinstance(layer, FilterDetections) for layer in prediction_model.layers)
+
+
 def get_score_threshold(prediction_model):
     """The FilterDetections score threshold of a Keras prediction model."""
     return float(_filter_layer(prediction_model).score_threshold)
@@ -681,8 +792,12 @@ def load_predictor(path, backend=None, threads=None, phi=None, num_classes=None,
         path (str | os.PathLike): model file or SavedModel directory.
         backend (str | None): force a backend; default from the file (``backend_for_path``).
         threads (int | None): CPU threads for the runtime.
-        phi, num_classes, input_size, score_threshold: for Keras weights files (see
-            :func:`load_keras_model`); ``score_threshold`` also applies to ``.keras`` models.
+        phi, num_classes, input_size: for Keras weights files (see :func:`load_keras_model`).
+        score_threshold (float | None): the detection score threshold, the same on every backend:
+            Keras models take it into their NMS; an export keeps its own (lower) NMS threshold and
+            the predictor drops what scores below this one. None: the ``training_info.json``
+            beside the model, else the model's own. A threshold below an export's NMS threshold
+            is refused (:class:`ModelLoadError`, naming the export's).
         openvino_precision (str | None): OpenVINO inference precision (default: the one the
             export recorded, else f32).
 
@@ -697,9 +812,18 @@ def load_predictor(path, backend=None, threads=None, phi=None, num_classes=None,
     if backend == "keras":
         return KerasPredictor(load_keras_model(path, phi, num_classes, input_size, score_threshold), os.fspath(path))
     if backend == "saved_model":
-        return SavedModelPredictor(path)
-    if backend == "onnx":
-        return OnnxPredictor(path, threads)
-    if backend == "openvino":
-        return OpenVinoPredictor(path, threads, openvino_precision)
-    return TFLitePredictor(path, threads)
+        predictor = SavedModelPredictor(path)
+    elif backend == "onnx":
+        predictor = OnnxPredictor(path, threads)
+    elif backend == "openvino":
+        predictor = OpenVinoPredictor(path, threads, openvino_precision)
+    else:
+        predictor = TFLitePredictor(path, threads)
+    if score_threshold is None:
+        config = read_run_config(path)
+        # The run's threshold, as its Keras weights use it; an export made with a higher NMS
+        # threshold than the run's keeps its own.
+        if config is not None:
+            score_threshold = max(config.score_threshold, predictor.graph_score_threshold or 0.0)
+    predictor.request_score_threshold(score_threshold)
+    return predictor

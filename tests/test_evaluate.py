@@ -121,6 +121,8 @@ def test_output_of_another_program_is_refused_before_the_evaluation_and_replaced
 def calibrated(checkpoint, tmp_path_factory):
     """A fresh φ=0 model for the checkpoint's 2 objects, batch norm calibrated on a test image so that
     its scores differ between anchors (a 1-step model scores every anchor alike), saved as train.py would."""
+    import keras
+
     import benchmarking
     import inference
     import model as model_lib
@@ -128,6 +130,8 @@ def calibrated(checkpoint, tmp_path_factory):
 
     root, checkpoint_weights = checkpoint
     reader = OcclusionGenerator(root, train=False, input_size=128)
+    # Seeded: the initialisation must not depend on which tests ran before (seed 0 spreads the scores).
+    keras.utils.set_random_seed(0)
     training_model, _ = model_lib.build_EfficientPose(0, 2, input_size=128, score_threshold=0.0)
     image, camera = inference.prepare_inputs(reader.load_image(0), reader.load_camera_matrix(0), 128, 1000.0)
     benchmarking.calibrate_batch_norm(training_model, image, camera)
@@ -143,9 +147,11 @@ def calibrated(checkpoint, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def stable_threshold(calibrated):
-    """A score threshold in the widest gap of the Keras model's best scores on the test images, so
-    that float noise between runtimes cannot change which detections pass (as the export tests do)."""
+def stable_thresholds(calibrated):
+    """Two score thresholds, each in a wide gap of the Keras model's best scores on the test images, so
+    that float noise between runtimes cannot change which detections pass (as the export tests do):
+    the widest gap among the best 40 scores, and the widest among the 40 scores below it (these flat
+    synthetic images saturate many scores at 1.0, so the first gap sits under them)."""
     import benchmarking
     import runtime
     from generators.occlusion import OcclusionGenerator
@@ -157,12 +163,22 @@ def stable_threshold(calibrated):
     scores = np.sort(np.concatenate([p["scores"][p["scores"] >= 0] for p in predictions]))[::-1]
     count, gap = benchmarking.widest_gap_count(scores, 40)
     assert gap > 1e-4
-    return benchmarking.threshold_for_count(scores, count)
+    extra, lower_gap = benchmarking.widest_gap_count(scores[count:], 40)
+    assert lower_gap > 1e-5  # float noise between runtimes is ~1e-6 here
+    thresholds = (benchmarking.threshold_for_count(scores, count + extra), benchmarking.threshold_for_count(scores, count))
+    assert min(thresholds) > 0.02  # above the exports' NMS threshold (export.EXPORT_SCORE_THRESHOLD)
+    return thresholds
+
+
+@pytest.fixture(scope="module")
+def stable_threshold(stable_thresholds):
+    return stable_thresholds[0]
 
 
 @pytest.fixture(scope="module")
 def exports(calibrated, stable_threshold, tmp_path_factory):
-    """``exports(format)``: the model exported with that threshold baked in (made once per format)."""
+    """``exports(format)``: the model exported as export.py does by default, with a low NMS threshold
+    in its graph (export.EXPORT_SCORE_THRESHOLD; made once per format)."""
     import export
 
     _, weights = calibrated
@@ -173,7 +189,7 @@ def exports(calibrated, stable_threshold, tmp_path_factory):
         if export_format not in made:
             path = str(folder / export_format / f"model{export.DEFAULT_EXTENSIONS[export_format]}")
             assert export.main(["--weights", str(weights), "--format", export_format, "--output", path,
-                                "--score-threshold", str(stable_threshold), "--no-verify"]) == 0  # fmt: skip
+                                "--no-verify"]) == 0  # fmt: skip
             made[export_format] = path
         return made[export_format]
 
@@ -181,10 +197,10 @@ def exports(calibrated, stable_threshold, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def keras_results(calibrated, stable_threshold):
-    """evaluate.py on the Keras weights: the reference every export is held to (run once)."""
+def keras_results(calibrated, stable_thresholds):
+    """evaluate.py on the Keras weights at each threshold: the references every export is held to (run once)."""
     root, weights = calibrated
-    return _evaluate(weights, root, stable_threshold)
+    return [_evaluate(weights, root, threshold) for threshold in stable_thresholds]
 
 
 def _evaluate(weights, root, threshold, *extra):
@@ -221,13 +237,28 @@ def _assert_same_results(reference, candidate):
     pytest.param("openvino", marks=pytest.mark.large),
     pytest.param("tflite", marks=pytest.mark.large),
 ])  # fmt: skip
-def test_evaluate_scores_exports_like_the_keras_weights(calibrated, keras_results, exports, stable_threshold,
+def test_evaluate_scores_exports_like_the_keras_weights(calibrated, keras_results, exports, stable_thresholds,
                                                         export_format, capsys):  # fmt: skip
-    """One evaluator over every runtime: each export scores what the Keras weights do."""
+    """One evaluator over every runtime, and --score-threshold means the same on each: an export made
+    once scores what the Keras weights do at two thresholds, neither of them the export's own."""
+    import runtime
+
     root, _ = calibrated
-    assert any(summary["num_detected"] for summary in keras_results["per_object"].values())
-    _assert_same_results(keras_results, _evaluate(exports(export_format), root, stable_threshold))
+    high = keras_results[1]
+    # The two thresholds keep different detections by construction (stable_thresholds).
+    assert any(summary["num_detected"] for summary in high["per_object"].values())
+    predictor = runtime.load_predictor(exports(export_format))
+    assert predictor.graph_score_threshold == pytest.approx(0.01)  # recorded in the export itself
+    for reference, threshold in zip(keras_results, stable_thresholds):
+        _assert_same_results(reference, _evaluate(exports(export_format), root, threshold))
     assert "ADD(-S) [%]" in capsys.readouterr().out
+
+
+def test_a_threshold_below_the_exports_own_is_refused_before_the_evaluation(calibrated, exports, capsys):
+    root, _ = calibrated
+    with pytest.raises(SystemExit, match=r"score threshold 0.001 is below the export's own NMS score threshold 0.01"):
+        _evaluate(exports("saved_model"), root, 0.001)
+    assert "ADD(-S) [%]" not in capsys.readouterr().out
 
 
 def test_evaluate_refuses_an_export_for_another_input_size(calibrated, exports, stable_threshold):
