@@ -28,8 +28,12 @@ demo: $(STAMP)
 bench: $(STAMP)
 	TF_CPP_MIN_LOG_LEVEL=3 $(PY) -m pytest -q -m large tests
 
+# The layout check (shared/DESIGN.md's rules: no cycles, no library imports of a command, sizes)
+# comes with the steering repository's shared/ folder beside the checkout.
+STRUCTURE_CHECK ?= ../shared/tools/structure_check.py
 lint: $(STAMP)
 	$(PY) -m ruff check .
+	if [ -f $(STRUCTURE_CHECK) ]; then $(PY) $(STRUCTURE_CHECK); else echo "no $(STRUCTURE_CHECK): layout check skipped"; fi
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR)

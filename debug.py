@@ -1,6 +1,6 @@
-"""Writes images that show what a generator feeds the network, for eyeballing a dataset.
+"""Shows what a generator feeds the network, and what one training step computes from it.
 
-For every image two PNGs are written:
+Images (the default): for every image two PNGs are written:
 
 - ``IIII_raw.png``: the (6D-augmented) image at its own resolution with the ground-truth boxes
   from the mask and cuboids projected with the (augmented) pose;
@@ -10,32 +10,58 @@ For every image two PNGs are written:
   cuboid projected with the targets' rotation and translation. If the target encoding is right,
   this image matches the raw one.
 
+``--training-step``: one step of train.py's default (paper) recipe on the images named by
+``--images`` (one batch, in that order), from the weights of ``--weights``, with drop-connect and
+augmentation off so that it is deterministic. It writes, in the original EfficientPose's layout and
+under the original's variable names (so that they compare with what its code computes):
+
+- ``targets.npz``: ``image`` (the normalised network input), ``camera_parameters``,
+  ``classification_target``, ``regression_target``, ``transformation_target`` (B, A, 9) = [r / π,
+  t, is_symmetric, class, state], ``model_3d_points`` and ``image_path``;
+- ``losses.json``: the three unweighted losses and the weighted total of the training-mode pass;
+- ``gradients.npz``: d(total)/d(variable) of every trainable variable, before clipping;
+- ``after_one_step.npz``: every variable after one optimiser step (trainable ones and the batch
+  norms' moving statistics).
+
+It is the tool for training that gives NaN or a stuck ADD: docs/training_step.md.
+
 Command line::
 
-    python debug.py [--out DIR] [--num-images K] [--augment | --no-augment] [--seed S]
+    python debug.py [--out DIR] [--num-images K | --images ID,...] [--augment | --no-augment] [--seed S]
         linemod PATH --object-id N | occlusion PATH | bop PATH
+    python debug.py --training-step --weights W --images ID,ID [--split train] [--out DIR]
+        [--phi P] [--num-classes C] linemod PATH --object-id N | occlusion PATH | bop PATH
 
 The options may also follow the dataset subcommand.
 """
 import argparse
+import json
 import os
 
 import cv2
 
-import cli
-import outputs
+from core import cli, outputs
 
 cli.quiet_logs()
 
 import numpy as np
 
-import anchors as anchor_lib
 import generators
-from geometry import cuboid_corners
-from visualization import draw_box, draw_point, draw_pose, label_color
+from core import anchors as anchor_lib
+from core.drawing import draw_box, draw_point, draw_pose, label_color
+from core.geometry import cuboid_corners
 
 ANCHOR_COLOR = (200, 200, 200)
 CENTER_COLOR = (255, 255, 0)
+
+TRAINING_STEP_FILES = ("targets.npz", "losses.json", "gradients.npz", "after_one_step.npz")
+
+TRAINING_STEP_HELP = (
+    "write one training step of train.py's default (paper) recipe for the batch --images, from --weights: "
+    "targets.npz, losses.json, gradients.npz (before clipping) and after_one_step.npz, in the original "
+    "EfficientPose's layout and variable names; drop-connect and augmentation off. For training that gives "
+    "NaN or a stuck ADD (docs/training_step.md)"
+)
 
 
 def _add_options(parser, defaults=True):
@@ -49,27 +75,67 @@ def _add_options(parser, defaults=True):
     parser.add_argument("--overwrite", action="store_true", default=default(False),
                         help="replace an existing --out folder whatever it holds")
     parser.add_argument("--num-images", type=int, default=default(5), help="images to write (default: 5)")
-    parser.add_argument("--augment", dest="augment", action="store_true", default=default(True),
-                        help="apply 6D and colour augmentation (default)")
+    parser.add_argument("--images", type=_image_ids, default=default(None), metavar="ID,ID,...",
+                        help="image ids (the rgb/ file stems, e.g. 0003,0224; SCENE/STEM for BOP): the images "
+                             "to draw instead of the first --num-images, or the batch of --training-step, in order")
+    parser.add_argument("--augment", dest="augment", action="store_true", default=default(None),
+                        help="apply 6D and colour augmentation (the default for the images, not for --training-step)")
     parser.add_argument("--no-augment", dest="augment", action="store_false", default=argparse.SUPPRESS,
-                        help="show the data without augmentation")
+                        help="no augmentation")
     parser.add_argument("--seed", type=int, default=default(0), help="augmentation seed (default: 0)")
-    parser.add_argument("--phi", type=int, default=default(0), choices=range(8), metavar="{0..7}",
-                        help="EfficientPose φ: the input size (default: 0)")
+    parser.add_argument("--phi", type=int, default=default(None), choices=range(8), metavar="{0..7}",
+                        help="EfficientPose φ: the input size of the images (default: 0); with --training-step the "
+                             "φ of --weights when no training_info.json says it")
+    parser.add_argument("--num-classes", type=int, default=default(None),
+                        help="--training-step: the class count of --weights when no training_info.json says it "
+                             "(default: the file's, else the dataset's)")
     parser.add_argument("--input-size", type=int, default=default(None), help="explicit input size, overrides --phi")
     parser.add_argument("--split", choices=("train", "test"), default=default("train"),
                         help="which split to read (default: train)")
+    parser.add_argument("--training-step", action="store_true", default=default(False), help=TRAINING_STEP_HELP)
+    parser.add_argument("--weights", default=default(None),
+                        help="--training-step: this project's .weights.h5 / .keras (φ and classes from the "
+                             "training_info.json beside it, or --phi / --num-classes) or the original's .h5")
+
+
+def _image_ids(text):
+    ids = [item.strip() for item in text.split(",")]
+    if not ids or not all(ids):
+        raise argparse.ArgumentTypeError(f"expected comma-separated image ids (rgb/ file stems), got {text!r}")
+    return ids
 
 
 def build_parser():
     """The argument parser."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        epilog="Training gives NaN or a stuck ADD? Write out one step and look at it (docs/training_step.md): "
+               "python debug.py --training-step --weights W --images 0003,0224 --split train --no-augment "
+               "--out DIR linemod PATH --object-id 8",
+    )  # fmt: skip
     parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     _add_options(parser)
     subparsers = generators.add_dataset_subparsers(parser)
     for subparser in subparsers.choices.values():
         _add_options(subparser, defaults=False)
     return parser
+
+
+def parse_args(argv=None):
+    """Parses and checks the command line (see :func:`build_parser`)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.training_step:
+        missing = [option for option, value in (("--weights W", args.weights), ("--images ID,ID", args.images))
+                   if not value]  # fmt: skip
+        if missing:
+            parser.error(f"--training-step needs {' and '.join(missing)}: the weights to start from and the "
+                         "image ids (rgb/ file stems) of the batch")  # fmt: skip
+    elif args.weights or args.num_classes is not None:
+        parser.error("--weights and --num-classes are options of --training-step")
+    if args.augment is None:
+        args.augment = not args.training_step
+    return args
 
 
 def scaled_camera_matrix(camera_matrix, image_scale):
@@ -133,23 +199,111 @@ def is_previous_output(path):
     return os.path.isdir(path) and all(name.endswith(DEBUG_IMAGE_SUFFIXES) for name in os.listdir(path))
 
 
-def main(argv=None):
-    """Writes the debug images; returns the list of written paths.
+def is_previous_training_step(path):
+    """A folder ``--training-step`` wrote: nothing but its four files."""
+    return os.path.isdir(path) and set(os.listdir(path)) <= set(TRAINING_STEP_FILES)
 
-    Args:
-        argv (list[str] | None): command line (default: ``sys.argv[1:]``).
-    """
-    args = build_parser().parse_args(argv)
+
+# --------------------------------------------------------------------------------------------
+# --training-step
+# --------------------------------------------------------------------------------------------
+
+
+def run_training_step(args):
+    """``--training-step``: writes the four files into ``args.out``; returns their paths."""
+    # Deferred (a command): --help and argument errors must not wait for TensorFlow.
+    from generators.common import collate
+    from training.step import (
+        build_training_step_model,
+        compute_training_step,
+        image_indices,
+        network_settings,
+        original_layout_targets,
+        paper_recipe_options,
+    )
+    from weights.names import original_variable_names
+
+    outputs.check_output(args.out, is_previous_training_step, args.overwrite, option="--out")
+    settings = network_settings(args)
+    extra = {} if settings["translation_scale"] is None else {"translation_scale": settings["translation_scale"]}
+    generator = generators.create_generator(
+        args, train=args.split == "train", phi=settings["phi"], input_size=settings["input_size"], seed=args.seed,
+        six_dof_augmentation=args.augment, color_augmentation=args.augment, shuffle=False, **extra,
+    )  # fmt: skip
+    if settings["num_classes"] is None:
+        settings["num_classes"] = generator.num_classes()
+    if settings["num_classes"] != generator.num_classes():
+        raise ValueError(f"--weights {args.weights} has {settings['num_classes']} classes, the dataset "
+                         f"{generator.num_classes()} ({', '.join(generator.class_names)})")  # fmt: skip
+    indices = image_indices(generator, args.images, args.split)
+    inputs, targets = collate([generator.load_sample(index) for index in indices])
+    options = paper_recipe_options()
+    training_model = build_training_step_model(args, settings, generator, options)
+    names = original_variable_names(training_model, settings["original_file"])
+    losses, gradients, logs = compute_training_step(training_model, inputs, targets)
+    name_of = {id(variable): name for variable, name in names}
+    trainable = training_model.trainable_variables
+    unnamed = [variable.path for variable in trainable if id(variable) not in name_of]
+    if unnamed:
+        raise ValueError(f"trainable variables without an original name: {', '.join(unnamed[:6])}")
+    gradient_arrays = {name_of[id(variable)]: (np.zeros(variable.shape, np.float32) if gradient is None
+                                               else np.asarray(gradient, np.float32))
+                       for variable, gradient in zip(trainable, gradients)}  # fmt: skip
+    after = {name: np.asarray(variable.numpy(), np.float32) for variable, name in names}
+    states = targets["classification"][..., -1]
+    positives = [int(count) for count in (states == anchor_lib.STATE_POSITIVE).sum(axis=1)]
+    report = {**losses, "loss_weights": dict(options.loss_weights), "positive_anchors_per_image": positives,
+              "images": [generator.image_path(index) for index in indices],
+              "train_on_batch": {key: float(value) for key, value in logs.items()}}  # fmt: skip
+    with outputs.atomic_output(args.out, is_previous_training_step, args.overwrite, option="--out") as folder:
+        os.makedirs(folder)
+        np.savez(os.path.join(folder, "targets.npz"), **original_layout_targets(inputs, targets, generator, indices))
+        with open(os.path.join(folder, "losses.json"), "w", encoding="utf-8") as file:
+            json.dump(report, file, indent=2)
+        np.savez(os.path.join(folder, "gradients.npz"), **gradient_arrays)
+        np.savez(os.path.join(folder, "after_one_step.npz"), **after)
+    _print_training_step(report, gradient_arrays, args)
+    return [os.path.join(args.out, name) for name in TRAINING_STEP_FILES]
+
+
+def _print_training_step(report, gradients, args):
+    """The summary a user reads first: losses, positives, and where gradients are large or broken."""
+    print(f"training step on {len(report['images'])} images ({', '.join(args.images)}): "
+          f"{' + '.join(map(str, report['positive_anchors_per_image']))} positive anchors")  # fmt: skip
+    print("  losses (training mode, unweighted): " + ", ".join(
+        f"{key[5:]} {report[key]:.6g}" for key in ("loss_classification", "loss_regression", "loss_transformation"))
+        + f"; weighted total {report['loss_total']:.6g}")  # fmt: skip
+    for image, count in zip(report["images"], report["positive_anchors_per_image"]):
+        if count == 0:
+            print(f"  warning: {image} has no positive anchor: no box or pose is learned from it")
+    norms = {name: float(np.linalg.norm(gradient.astype(np.float64))) for name, gradient in gradients.items()}
+    broken = [name for name, norm in norms.items() if not np.isfinite(norm)]
+    zero = sum(norm == 0.0 for norm in norms.values())
+    print(f"  gradients: {len(norms)} trainable variables, {len(broken)} non-finite, {zero} all zero"
+          + (f" (first non-finite: {', '.join(broken[:3])})" if broken else ""))  # fmt: skip
+    largest = sorted((norm, name) for name, norm in norms.items() if np.isfinite(norm))[-3:][::-1]
+    print("  largest gradient norms: " + ", ".join(f"{name} {norm:.3g}" for norm, name in largest))
+    print(f"  -> {', '.join(os.path.join(args.out, name) for name in TRAINING_STEP_FILES)}")
+
+
+def write_images(args):
+    """The default mode: the raw and network images; returns their paths."""
     outputs.check_output(args.out, is_previous_output, args.overwrite, option="--out")
     generator = generators.create_generator(
-        args, train=args.split == "train", phi=args.phi, input_size=args.input_size, seed=args.seed,
-        six_dof_augmentation=args.augment, color_augmentation=args.augment, shuffle=False,
+        args, train=args.split == "train", phi=0 if args.phi is None else args.phi, input_size=args.input_size,
+        seed=args.seed, six_dof_augmentation=args.augment, color_augmentation=args.augment, shuffle=False,
     )  # fmt: skip
+    if args.images:
+        from training.step import image_indices
+
+        indices = image_indices(generator, args.images, args.split)
+    else:
+        indices = range(min(args.num_images, generator.size()))
     # Written beside the target and moved into place when complete: a failed run keeps the old output.
     with outputs.atomic_output(args.out, is_previous_output, args.overwrite, option="--out") as folder:
         os.makedirs(folder)
         written = []
-        for image_index in range(min(args.num_images, generator.size())):
+        for image_index in indices:
             sample = generator.load_sample(image_index)
             raw_path = os.path.join(folder, f"{image_index:04d}_raw.png")
             network_path = os.path.join(folder, f"{image_index:04d}_network.png")
@@ -163,6 +317,19 @@ def main(argv=None):
                   f"{os.path.join(args.out, os.path.basename(raw_path))}, {os.path.join(args.out, os.path.basename(network_path))}")
             written += [raw_path, network_path]
     return [os.path.join(args.out, os.path.basename(path)) for path in written]
+
+
+def main(argv=None):
+    """Writes the debug images, or with ``--training-step`` the training-step files.
+
+    Args:
+        argv (list[str] | None): command line (default: ``sys.argv[1:]``).
+
+    Returns:
+        list[str]: the written paths.
+    """
+    args = parse_args(argv)
+    return run_training_step(args) if args.training_step else write_images(args)
 
 
 if __name__ == "__main__":

@@ -1,9 +1,8 @@
 """Custom in-graph layers of EfficientPose, all serialisable (``safe_mode=True`` loads them).
 
 Layers that need the anchors (``RegressBoxes``, ``RegressTranslation``) keep only the input size in
-their config and regenerate the anchors with ``anchors.anchors_for_shape`` when built: the anchors
-are graph constants, not weights, so weight files stay independent of the input size and the
-configs stay small.
+their config and regenerate them (``core.anchors.anchors_for_shape``) when built: graph constants,
+not weights, so weight files stay independent of the input size.
 
 Example:
     >>> import numpy as np
@@ -18,10 +17,9 @@ import numpy as np
 import tensorflow as tf
 from keras import ops
 
-import anchors as anchor_lib
-import geometry
-from geometry import recover_translation_ops
-from run_config import DEFAULT_SCORE_THRESHOLD
+from core import anchors as anchor_lib
+from core import geometry
+from core.config import DEFAULT_SCORE_THRESHOLD
 
 PACKAGE = "EfficientPose"
 
@@ -30,9 +28,8 @@ FUSION_EPSILON = 1e-4
 # FilterDetections defaults: the original's IoU 0.5 and 100 detections per image.
 NMS_IOU_THRESHOLD = 0.5
 MAX_DETECTIONS = 100
-# Candidates (anchor, class pairs) kept by score before NMS. NMS over all 49k anchors x C classes is
-# what makes a naive prediction graph slow on CPU; with a score threshold of 0.5 real images rarely
-# have more than a few hundred candidates, so 1000 changes no result in practice.
+# Candidates (anchor, class pairs) kept by score before NMS: NMS over all 49k anchors x C classes
+# makes a naive graph slow on CPU; real images rarely have more than a few hundred candidates.
 PRE_NMS_TOP_K = 1000
 # Value of padded detection slots, as in keras-retinanet: labels and scores -1, geometry 0.
 PADDING_LABEL = -1
@@ -49,6 +46,26 @@ def _check_input_size(input_size, layer):
     if input_size is None or len(input_size) != 2:
         raise ValueError(f"{layer}: input_size must be (height, width), got {input_size!r}")
     return [int(s) for s in input_size]
+
+
+def recover_translation_ops(center_xy, tz, fx, fy, px, py):
+    """``keras.ops`` twin of ``core.geometry.recover_translation`` (paper eq. 4-5).
+
+    Args:
+        center_xy (Tensor): (..., 2) centre in pixels.
+        tz (Tensor): (...) depth.
+        fx, fy, px, py (Tensor | float): camera intrinsics, broadcastable to ``tz``.
+
+    Returns:
+        Tensor: (..., 3) translation in the unit of ``tz``.
+    """
+    center_xy = ops.convert_to_tensor(center_xy)
+    tz, dtype = ops.expand_dims(ops.convert_to_tensor(tz, center_xy.dtype), -1), center_xy.dtype
+    principal = ops.stack([ops.convert_to_tensor(px, dtype), ops.convert_to_tensor(py, dtype)], axis=-1)
+    focal = ops.stack([ops.convert_to_tensor(fx, dtype), ops.convert_to_tensor(fy, dtype)], axis=-1)
+    # Whole (..., 2) tensors, not per-coordinate slices: fewer graph ops over all 49k anchors.
+    txy = (center_xy - principal) * (tz / focal)
+    return ops.concatenate([txy, ops.broadcast_to(tz, ops.shape(txy[..., :1]))], axis=-1)
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
@@ -78,8 +95,7 @@ class wBiFPNAdd(keras.layers.Layer):  # the original's name, kept for familiarit
 
     def call(self, inputs):
         weights = ops.relu(self.fusion_weights)
-        weights = weights / (ops.sum(weights) + self.epsilon)
-        # A running sum of scaled inputs: stacking them first costs a copy of every input.
+        weights = weights / (ops.sum(weights) + self.epsilon)  # a running sum: stacking would copy
         fused = inputs[0] * weights[0]
         for index in range(1, len(inputs)):
             fused = fused + inputs[index] * weights[index]
@@ -279,21 +295,42 @@ class ScaleRotation(keras.layers.Layer):
 
 
 @keras.saving.register_keras_serializable(package=PACKAGE)
+class BatchNormalization(keras.layers.BatchNormalization):
+    """``keras.layers.BatchNormalization`` whose moving variance follows the UNBIASED batch variance.
+
+    As Keras 2 (TensorFlow's fused batch norm), with which the original trained: the moving variance
+    moves towards variance · n / (n − 1), n = values per channel in the batch; Keras 3 uses the
+    biased variance (docs/CONVENTIONS.md, Network numerics). Inference mode, the weights and the
+    config are keras' own, and so is the class name, so ``.weights.h5`` layer groups are unchanged.
+    """
+
+    def call(self, inputs, training=None, mask=None):
+        if not (training and self.trainable) or mask is not None or self.renorm or self.synchronized:
+            return super().call(inputs, training=training, mask=mask)
+        x = ops.cast(inputs, keras.backend.result_type(inputs.dtype, "float32"))
+        rank = len(x.shape)
+        channel_axis = self.axis % rank
+        mean, variance = ops.moments(x, axes=[axis for axis in range(rank) if axis != channel_axis])
+        count = ops.cast(ops.size(x) // x.shape[channel_axis], x.dtype)
+        unbiased = variance * (count / ops.maximum(count - 1.0, 1.0))
+        momentum = self.momentum
+        self.moving_mean.assign(ops.cast(self.moving_mean, x.dtype) * momentum + mean * (1.0 - momentum))
+        self.moving_variance.assign(ops.cast(self.moving_variance, x.dtype) * momentum + unbiased * (1.0 - momentum))
+        gamma = ops.cast(self.gamma, x.dtype) if self.scale else None
+        beta = ops.cast(self.beta, x.dtype) if self.center else None
+        outputs = ops.batch_normalization(x, mean, variance, axis=channel_axis, offset=beta, scale=gamma,
+                                          epsilon=self.epsilon)  # fmt: skip
+        return ops.cast(outputs, self.compute_dtype)
+
+
+@keras.saving.register_keras_serializable(package=PACKAGE)
 class GroupNormalization(keras.layers.GroupNormalization):
     """``keras.layers.GroupNormalization`` with its statistics taken per channel first.
 
-    The same layer, weights (``gamma``, ``beta``) and config as keras'; only the arithmetic of
-    ``call`` differs, for channels-last inputs. keras reshapes the input to (B, ..., G, C/G), takes
-    the moments over that 5-D view and then makes three more full passes (subtract, scale, shift).
-    Here the moments are taken per channel over the spatial axes (a plain 4-D reduction), combined
-    into group moments on the tiny (B, G, C/G) tensors with the law of total variance,
-
-        μ_g = mean_c μ_c,    σ²_g = mean_c (σ²_c + (μ_c − μ_g)²),
-
-    and applied as one multiply-add, ``x · a_c + b_c`` with ``a_c = γ_c / sqrt(σ²_g + ε)`` and
-    ``b_c = β_c − μ_g a_c``. The result equals keras' up to float rounding (tests/test_layers.py
-    checks values and gradients against a NumPy formula); it is faster than keras' on CPU
-    (``tests/bench/bench_network.py`` measures the network). Other axes fall back to keras' code.
+    The same layer, weights and config as keras'. The moments are taken per channel over the
+    spatial axes and combined into group moments with the law of total variance, then applied as
+    one multiply-add (docs/CONVENTIONS.md, Network numerics): equal to keras' up to float rounding
+    (tests/test_layers.py) and faster on CPU. Other axes fall back to keras' code.
     """
 
     def call(self, inputs):
@@ -349,17 +386,14 @@ class FilterDetections(DecodingLayer):
 
     Steps, all batched (no Python loop over classes or images):
 
-    1. Treat every (anchor, class) pair as a candidate with that class's score, and keep the
-       ``pre_nms_top_k`` best (one ``top_k`` over A·C scores). This matches per-class filtering
-       whenever fewer than ``pre_nms_top_k`` pairs pass ``score_threshold``.
+    1. Keep the ``pre_nms_top_k`` best (anchor, class) pairs (one ``top_k`` over A·C scores): the
+       same as per-class filtering while fewer pairs pass ``score_threshold``.
     2. Make NMS class-aware by shifting each candidate box by ``label · (coordinate span + 1)``, so
-       boxes of different classes never overlap, then run one
-       ``tf.image.non_max_suppression_padded`` over the batch. When the batch size is fixed in
-       the graph (the batch-1 graphs that export.py converts), the images are unrolled instead
-       and each runs the per-image NMS op (``NonMaxSuppressionV4``): TF lowers the padded NMS to
-       a ``While`` loop, which ONNX and OpenVINO execute as a slow ``Loop``, whereas the
-       per-image op maps to their native ``NonMaxSuppression``. Both keep the same boxes (the
-       export parity tests compare them).
+       boxes of different classes never overlap, then run one batched
+       ``tf.image.non_max_suppression_padded``; with the batch fixed in the graph (export.py's
+       batch-1 graphs) each image runs the per-image ``NonMaxSuppressionV4`` instead, which ONNX
+       and OpenVINO run natively where the padded one becomes a slow ``Loop``. Both keep the
+       same boxes (the export parity tests compare them).
     3. Gather boxes, scores, labels, rotations and translations of the survivors; padded slots
        get label -1, score -1 and zero geometry.
 
@@ -371,8 +405,8 @@ class FilterDetections(DecodingLayer):
         **kwargs: ``keras.layers.Layer`` arguments.
 
     Call args:
-        inputs: [boxes (B, A, 4), classification (B, A, C), rotation (B, A, R),
-                 translation (B, A, 3)]; the last two are left out for the vanilla EfficientDet.
+        inputs: [boxes (B, A, 4), classification (B, A, C), rotation (B, A, R), translation (B, A, 3)];
+            the last two are left out for the vanilla EfficientDet.
 
     Returns:
         dict with ``boxes`` (B, D, 4), ``scores`` (B, D), ``labels`` (B, D) int32, and with pose

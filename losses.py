@@ -15,7 +15,7 @@ import numpy as np
 import tensorflow as tf
 from keras import ops
 
-from anchors import (
+from core.anchors import (
     CLASS_COLUMN,
     ROTATION_COLUMNS,
     STATE_COLUMN,
@@ -24,8 +24,7 @@ from anchors import (
     SYMMETRIC_COLUMN,
     TRANSLATION_COLUMNS,
 )
-from geometry import axis_angle_to_matrix_ops
-from recipes import LOSS_WEIGHTS  # paper eq. 12
+from core.config import LOSS_WEIGHTS  # paper eq. 12
 
 PACKAGE = "EfficientPose"
 
@@ -35,6 +34,49 @@ FOCAL_GAMMA = 1.5
 # Smooth L1 (Girshick 2015) with keras-retinanet's σ: quadratic below |x| < 1/σ².
 SMOOTH_L1_SIGMA = 3.0
 PROBABILITY_EPSILON = 1e-7
+
+# Squared-angle threshold of axis_angle_to_matrix_ops: the series up to x^4 is exact to float32 below it.
+SMALL_ANGLE_SQUARED_OPS = 1e-4
+
+
+def axis_angle_to_matrix_ops(rvec):
+    """Rodrigues' formula in ``keras.ops``, for the transformation loss (the graph twin of
+    ``core.geometry.axis_angle_to_matrix``).
+
+    Uses the same division-free form as ``core.geometry.axis_angle_to_matrix``. The norm is never taken
+    of zero (a where-trick substitutes 1 in the unused branch) and both coefficients switch to
+    their Taylor series near θ = 0, so values and gradients stay finite at r = 0 and at |r| = π.
+
+    Args:
+        rvec (Tensor): (..., 3) rotation vectors, radians.
+
+    Returns:
+        Tensor: (..., 3, 3) rotation matrices, dtype of ``rvec``.
+    """
+    rvec = ops.convert_to_tensor(rvec)
+    x, y, z = rvec[..., 0], rvec[..., 1], rvec[..., 2]
+    angle_squared = x * x + y * y + z * z
+    small = angle_squared < SMALL_ANGLE_SQUARED_OPS
+    safe_angle = ops.sqrt(ops.where(small, ops.ones_like(angle_squared), angle_squared))
+    half = 0.5 * safe_angle
+    first = ops.where(
+        small,
+        1.0 - angle_squared / 6.0 + angle_squared * angle_squared / 120.0,
+        ops.sin(safe_angle) / safe_angle,
+    )
+    half_sinc = ops.where(
+        small,
+        1.0 - angle_squared / 24.0 + angle_squared * angle_squared / 1920.0,
+        ops.sin(half) / half,
+    )
+    second = 0.5 * half_sinc * half_sinc
+    # [r]x² = r·rᵀ − θ²·I
+    rows = [
+        [1.0 + second * (x * x - angle_squared), second * x * y - first * z, second * x * z + first * y],
+        [second * x * y + first * z, 1.0 + second * (y * y - angle_squared), second * y * z - first * x],
+        [second * x * z - first * y, second * y * z + first * x, 1.0 + second * (z * z - angle_squared)],
+    ]
+    return ops.stack([ops.stack(row, axis=-1) for row in rows], axis=-2)
 
 
 def _num_positive(state):
@@ -68,7 +110,10 @@ class FocalLoss(keras.losses.Loss):
         is_object = ops.equal(labels, 1.0)
         alpha_factor = ops.where(is_object, self.alpha, 1.0 - self.alpha)
         focal_weight = alpha_factor * ops.where(is_object, 1.0 - probability, probability) ** self.gamma
-        cross_entropy = -(labels * ops.log(probability) + (1.0 - labels) * ops.log(1.0 - probability))
+        # Keras 2's binary_crossentropy on probabilities, which the original uses: clipped AND
+        # PROBABILITY_EPSILON inside both logarithms (Keras 3's has no such term).
+        cross_entropy = -(labels * ops.log(probability + PROBABILITY_EPSILON)
+                          + (1.0 - labels) * ops.log(1.0 - probability + PROBABILITY_EPSILON))
         not_ignored = ops.cast(ops.not_equal(state, STATE_IGNORE), y_pred.dtype)[..., None]
         return ops.sum(focal_weight * cross_entropy * not_ignored) / _num_positive(state)
 
@@ -157,7 +202,7 @@ class TransformationLoss(keras.losses.Loss):
         **kwargs: ``keras.losses.Loss`` arguments.
 
     Call args:
-        y_true: (B, A, 11) transformation target (columns as in ``anchors.py``).
+        y_true: (B, A, 11) transformation target (columns as in ``core/anchors.py``).
         y_pred: (B, A, 6) axis-angle (radians) then translation (dataset unit).
     """
 

@@ -12,18 +12,20 @@ Example:
 import collections
 import math
 import pathlib
+import re
 
 import keras
 import numpy as np
 
 import layers as efficientpose_layers
-from anchors import NUM_ANCHORS_PER_LOCATION
-from run_config import DEFAULT_SCORE_THRESHOLD, resolve_input_size
-from weight_files import (  # noqa: F401  (the loading API, also reached as model.*)
+from core.anchors import NUM_ANCHORS_PER_LOCATION
+from core.config import DEFAULT_SCORE_THRESHOLD, IMAGENET_MEAN_RGB, IMAGENET_STD_RGB, PHI_PARAMETERS, PhiParameters  # noqa: F401
+from core.run_config import resolve_input_size
+from weights.loading import (  # noqa: F401  (the loading API, also reached as model.*)
     WeightsMismatchError,
     WeightsUnavailableError,
-    _is_whole_network_file,
     check_weights_file,
+    is_whole_network_file,
     load_weights_by_name,
     set_layer_weights,
 )
@@ -40,32 +42,6 @@ CLASS_PRIOR_PROBABILITY = 0.01
 MAX_STRIDE = 128
 NUM_LEVELS = 5
 FIRST_LEVEL = 3
-
-PhiParameters = collections.namedtuple(
-    "PhiParameters",
-    [
-        "input_size",
-        "bifpn_width",
-        "bifpn_depth",
-        "subnet_depth",  # D_box = D_class; also the rotation / translation subnets' depth
-        "iteration_depth",  # D_iter = 2 + floor(φ / 3) (paper Sec. 3.3)
-        "iteration_steps",  # N_iter = 1 + floor(φ / 3) (paper Sec. 3.3)
-        "num_groups_gn",  # about W / 16 channels per group, but a divisor of W (88 -> 4 at φ=1)
-        "backbone",
-    ],
-)
-
-# Paper Table 1 / the original get_scaled_parameters, extended to φ=7 as the paper does (B7).
-PHI_PARAMETERS = {
-    0: PhiParameters(512, 64, 3, 3, 2, 1, 4, "EfficientNetB0"),
-    1: PhiParameters(640, 88, 4, 3, 2, 1, 4, "EfficientNetB1"),
-    2: PhiParameters(768, 112, 5, 3, 2, 1, 7, "EfficientNetB2"),
-    3: PhiParameters(896, 160, 6, 4, 3, 2, 10, "EfficientNetB3"),
-    4: PhiParameters(1024, 224, 7, 4, 3, 2, 14, "EfficientNetB4"),
-    5: PhiParameters(1280, 288, 7, 4, 3, 2, 18, "EfficientNetB5"),
-    6: PhiParameters(1408, 384, 8, 5, 4, 3, 24, "EfficientNetB6"),
-    7: PhiParameters(1536, 384, 8, 5, 4, 3, 24, "EfficientNetB7"),
-}
 
 # Backbone block groups whose last output is C3, C4, C5 (strides 8, 16, 32). The 1280-channel
 # top convolution of keras.applications is not used, as in EfficientDet.
@@ -91,20 +67,22 @@ BIFPN_OUTPUT_NODES = (3, 4, 5, 6, 7)
 ORIGINAL_BIFPN_OUTPUT_NODES = (3, 2, 1, 0, 7)
 
 
+# The BiFPN node batch norms (the original's "fpn_cells/cell_*/fnode*/op_after_combine*/bn", 8 per
+# BiFPN layer: 24 at φ=0) that the original leaves trainable under freeze_bn: its BiFPN merge step
+# builds them without passing freeze_bn on. See _freeze for why they stay trainable here too.
+ORIGINAL_UNFROZEN_BATCH_NORMS = re.compile(r"bifpn\d+_node\d+_bn")
+
+
 def _batch_norm(name):
-    return keras.layers.BatchNormalization(momentum=BN_MOMENTUM, epsilon=BN_EPSILON, name=name)
+    # layers.BatchNormalization: Keras 2's moving-variance update (the unbiased batch variance),
+    # which the original trained with; everything else is keras' layer.
+    return efficientpose_layers.BatchNormalization(momentum=BN_MOMENTUM, epsilon=BN_EPSILON, name=name)
 
 
 def _separable_conv(filters, name, bias_initializer="zeros"):
-    return keras.layers.SeparableConv2D(
-        filters,
-        kernel_size=3,
-        padding="same",
-        depthwise_initializer=keras.initializers.VarianceScaling(),
-        pointwise_initializer=keras.initializers.VarianceScaling(),
-        bias_initializer=bias_initializer,
-        name=name,
-    )
+    scaling = keras.initializers.VarianceScaling
+    return keras.layers.SeparableConv2D(filters, kernel_size=3, padding="same", depthwise_initializer=scaling(),
+                                        pointwise_initializer=scaling(), bias_initializer=bias_initializer, name=name)
 
 
 def build_backbone(image_input, backbone_name, weights=None):
@@ -154,7 +132,6 @@ def _set_imagenet_normalization(backbone):
     Rescaling(1/255) followed by this Normalization computes: the same network input, so its
     weights (and models trained here) see what they were trained on.
     """
-    from generators.common import IMAGENET_MEAN_RGB, IMAGENET_STD_RGB
 
     for layer in backbone.layers:
         if isinstance(layer, keras.layers.Normalization):
@@ -400,10 +377,14 @@ def _resolve_parameters(phi, input_size):
 def _freeze(training_model, backbone, freeze_bn, freeze_backbone):
     if freeze_backbone:
         backbone.trainable = False
-    if freeze_bn:
-        for layer in training_model.layers:
-            if isinstance(layer, keras.layers.BatchNormalization):
-                layer.trainable = False
+    if not freeze_bn:
+        return
+    for layer in training_model.layers:
+        # The original's freeze_bn misses the BiFPN node batch norms, so in its training they use
+        # batch statistics and learn. Probably an oversight, but it is how the published weights
+        # and the paper's numbers were trained: kept for fidelity (train.py's paper recipe).
+        if isinstance(layer, keras.layers.BatchNormalization) and not ORIGINAL_UNFROZEN_BATCH_NORMS.fullmatch(layer.name):
+            layer.trainable = False
 
 
 def build_EfficientPose(  # the original's public name
@@ -423,16 +404,21 @@ def build_EfficientPose(  # the original's public name
 ):
     """Builds the EfficientPose training and prediction models.
 
-    ``freeze_bn`` freezes every BatchNormalization layer (``trainable = False``, so it also runs
-    in inference mode): the backbone's, the class/box subnets' and the BiFPN's. The original code
-    forgot the BiFPN's "op_after_combine" batch norms (3,072 weights at φ=0 stay trainable
-    there); here they are frozen too. GroupNormalization (rotation/translation) is never frozen.
+    ``freeze_bn`` freezes the BatchNormalization layers (``trainable = False``, so they also run
+    in inference mode) that the original's freeze_bn freezes: the backbone's, the BiFPN input
+    ones (``resample_p6_bn``, ``bifpn0_node*_input_p*_bn``) and the class/box subnets'. The BiFPN
+    node batch norms after each fusion (the original's ``op_after_combine*/bn``,
+    ``bifpn*_node*_bn`` here; 8 per BiFPN layer, 24 at φ=0) stay trainable, as the original
+    leaves them: in training they normalise with batch statistics, learn gamma and beta, and
+    update their moving statistics with the unbiased batch variance (``layers.BatchNormalization``).
+    GroupNormalization (rotation/translation) is never frozen.
 
     Args:
         phi (int): scaling coefficient 0..7 (``PHI_PARAMETERS``).
         num_classes (int): number of object classes C.
-        num_anchors (int): anchors per location (9; must match ``anchors.py``).
-        freeze_bn (bool): freeze all BatchNormalization layers.
+        num_anchors (int): anchors per location (9; must match ``core/anchors.py``).
+        freeze_bn (bool): freeze the BatchNormalization layers the original freezes (all but the
+            BiFPN node ones).
         freeze_backbone (bool): freeze the EfficientNet backbone.
         score_threshold (float): minimum score of a detection of the prediction model.
         input_size (int | None): override of the φ table's input size (a multiple of 128).
@@ -461,7 +447,7 @@ def build_EfficientPose(  # the original's public name
     if num_classes < 1:
         raise ValueError(f"num_classes must be >= 1, got {num_classes!r}")
     size = parameters.input_size
-    whole_model_weights = weights is not None and _is_whole_network_file(weights)
+    whole_model_weights = weights is not None and is_whole_network_file(weights)
     backbone_weights = None if whole_model_weights else weights
 
     # === Inputs ===
@@ -509,91 +495,3 @@ def build_EfficientPose(  # the original's public name
             print(f"{weights}: {len(skipped)} layers left as initialised (not in the file, or another shape): "
                   + ", ".join(skipped))  # fmt: skip
     return training_model, prediction_model
-
-
-_FOLDABLE_CONVOLUTIONS = (keras.layers.Conv2D, keras.layers.DepthwiseConv2D, keras.layers.SeparableConv2D)
-
-
-def _foldable_pairs(model):
-    """{convolution name: the BatchNormalization that alone consumes its output}.
-
-    A pair folds only when the convolution is used once, is linear, feeds nothing but the batch
-    norm, and both work on the last axis. The class and box subnets share their convolutions
-    across levels with one batch norm per level, so those stay as they are.
-    """
-    pairs = {}
-    for layer in model.layers:
-        if not isinstance(layer, keras.layers.BatchNormalization) or len(layer._inbound_nodes) != 1:
-            continue
-        parents = layer._inbound_nodes[0].parent_nodes
-        if len(parents) != 1 or layer.axis not in (-1, len(layer.input.shape) - 1):
-            continue
-        convolution = parents[0].operation
-        if (
-            isinstance(convolution, _FOLDABLE_CONVOLUTIONS)
-            and len(convolution._inbound_nodes) == 1
-            and len(convolution._outbound_nodes) == 1
-            and convolution.get_config().get("activation") == "linear"
-            and convolution.data_format == "channels_last"
-        ):
-            pairs[convolution.name] = layer
-    return pairs
-
-
-def _folded_weights(convolution, batch_norm):
-    """Kernels and bias of ``convolution`` with the inference-mode ``batch_norm`` folded in."""
-    mean = keras.ops.convert_to_numpy(batch_norm.moving_mean)
-    variance = keras.ops.convert_to_numpy(batch_norm.moving_variance)
-    gamma = keras.ops.convert_to_numpy(batch_norm.gamma) if batch_norm.scale else 1.0
-    beta = keras.ops.convert_to_numpy(batch_norm.beta) if batch_norm.center else 0.0
-    scale = gamma / (variance + batch_norm.epsilon) ** 0.5
-    weights = convolution.get_weights()
-    bias = weights.pop() if convolution.use_bias else 0.0
-    if isinstance(convolution, keras.layers.SeparableConv2D):
-        weights[1] = weights[1] * scale  # the pointwise kernel makes the output channels
-    elif isinstance(convolution, keras.layers.DepthwiseConv2D):
-        kernel = weights[0]  # (h, w, in, multiplier): output channel in * multiplier + m
-        weights[0] = kernel * scale.reshape(kernel.shape[2], kernel.shape[3])
-    else:
-        weights[0] = weights[0] * scale
-    return [*weights, (bias - mean) * scale + beta]
-
-
-def fold_batch_normalization(model):
-    """A copy of an inference model with each batch norm folded into the convolution before it.
-
-    In inference mode a batch norm is an affine map per channel, so ``conv → BN`` equals one
-    convolution with scaled kernels and a bias. Keras 3 runs batch norm as separate multiply and
-    add passes over the feature map, while a convolution with a bias fuses with its activation in
-    TensorFlow's CPU graph optimiser; at φ=0 this folds 78 of the 108 batch norms (the backbone's
-    and the BiFPN's). ``tests/bench/bench_network.py`` measures the speed-up (the README quotes it).
-
-    Use it for inference and export only: the copy does not share weights with ``model``, so it
-    must be made after training. Outputs equal the original's up to float rounding.
-
-    Args:
-        model (keras.Model): a functional model, e.g. the prediction model of
-            :func:`build_EfficientPose`.
-
-    Returns:
-        keras.Model: the folded copy (same inputs, outputs and layer names; folded batch norms
-        become ``Identity`` layers).
-    """
-    pairs = _foldable_pairs(model)
-    folded_norms = {batch_norm.name for batch_norm in pairs.values()}
-
-    def clone(layer):
-        if layer.name in folded_norms:
-            return keras.layers.Identity(name=layer.name)
-        config = layer.get_config()
-        if layer.name in pairs:
-            config["use_bias"] = True
-        return layer.__class__.from_config(config)
-
-    folded = keras.models.clone_model(model, clone_function=clone)
-    for layer in model.layers:
-        if layer.name in folded_norms or not layer.weights:
-            continue
-        weights = _folded_weights(layer, pairs[layer.name]) if layer.name in pairs else layer.get_weights()
-        set_layer_weights(folded.get_layer(layer.name), weights)
-    return folded

@@ -1,7 +1,8 @@
 """EfficientPose for Keras 3: single-shot 6D pose estimation (Bukschat & Vetter, 2020).
 
-The project runs from its checkout (``model``, ``layers`` and ``eval`` are not installed
-into site-packages); ``pip install -e .`` installs the dependencies and console scripts.
+The project runs from its checkout (``pip install -e .`` maps its modules there) and installs its
+dependencies and console scripts; the library lives in packages, the top level holds the user's
+``model``, ``layers``, ``losses`` and the commands.
 """
 from setuptools import setup
 
@@ -47,34 +48,26 @@ setup(
     version="0.1.0",
     description="EfficientPose 6D object pose estimation for Keras 3 / TensorFlow 2",
     python_requires=">=3.10,<3.13",
+    # The top level holds only the user's names (model, layers, losses) and the commands; the
+    # library lives in packages (shared/DESIGN.md).
     py_modules=[
-        "anchors",
+        "model",
+        "layers",
+        "losses",
         "benchmark",
-        "benchmarking",
-        "cli",
         "convert_weights",
         "debug",
         "evaluate",
         "export",
-        "geometry",
         "inference",
-        "layers",
-        "losses",
-        "model",
-        "outputs",
-        "quantization",
-        "recipes",
-        "run_config",
-        "runtime",
         "synthesize",
         "train",
-        "training",
-        "visualization",
-        "weight_files",
     ],
-    # Editable installs (`pip install -e .`, what the Makefile does) map these to the checkout;
-    # the project runs from its checkout (README, "Layout").
-    packages=["generators", "augmentor", "eval", "synthesis"],
+    # Editable installs (`pip install -e .`, what the Makefile does) map these to the checkout.
+    packages=[
+        "core", "weights", "generators", "generators.io", "augmentor", "eval", "eval.bop", "runtime", "runtime.export",
+        "training", "synthesis",
+    ],
     install_requires=INSTALL_REQUIRES,
     extras_require=EXTRAS_REQUIRE,
     entry_points=ENTRY_POINTS,

@@ -72,11 +72,10 @@ import argparse
 import os
 import sys
 
-import cli
-import outputs
+from core import cli, outputs
 from generators.object_models import ModelFileError
 
-# Re-exported: tests, benchmarks and eval/bop_results.py (VSD) import these from ``synthesize``.
+# Re-exported: tests, benchmarks and the VSD renders import these from ``synthesize``.
 from synthesis.dataset import (  # noqa: F401
     LAYOUTS,
     LIGHTING_MODES,

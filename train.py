@@ -26,23 +26,20 @@ Files written to ``--snapshot-path`` (created; must be writable):
 - ``training_log.csv``: losses, learning rate and evaluation metrics per epoch.
 
 TensorBoard events go to ``--tensorboard-dir``.
+
+The training itself lives in the ``training`` package (models, data, callbacks, checkpoints,
+distribution); this command parses the options and calls it in order.
 """
 import argparse
 import datetime
-import importlib.util
 import os
 import sys
 
-# 2 = no INFO/WARNING C++ logs; set before TensorFlow is imported.
-import cli
+from core import cli
 
 cli.quiet_logs()
 
-
-training = cli.lazy_import("training")
-
-import run_config
-from recipes import (
+from core.config import (  # noqa: F401  (ADAM_CLIPNORM and the paper's defaults: also reached as train.*)
     ADAM_CLIPNORM,
     DEFAULT_BATCH_SIZE,
     DEFAULT_EPOCHS,
@@ -50,21 +47,30 @@ from recipes import (
     DEFAULT_LEARNING_RATE,
     DEFAULT_MAX_QUEUE_SIZE,
     DEFAULT_PHI,
+    DEFAULT_SCORE_THRESHOLD,
     DEFAULT_STEPS,
     DEFAULT_WORKERS,
     LOSS_WEIGHTS,
-    PLATEAU_FACTOR,
-    PLATEAU_MIN_DELTA,
-    PLATEAU_MIN_LR,
-    PLATEAU_MONITOR,
-    PLATEAU_PATIENCE,
-    RECIPES,
-    STRATEGIES,
-    parse_loss_weights,
-    recipe_help,
-    validate_recipes,
 )
-from run_config import DEFAULT_SCORE_THRESHOLD
+from training.recipes import RECIPES, STRATEGIES, parse_loss_weights, recipe_help, validate_recipes
+
+# The library functions that lived here before they moved to training/: still reached as
+# ``train.<name>`` (debug.py, the benchmarks), without importing Keras for ``--help``.
+MOVED_TO_TRAINING = (
+    "best_checkpoint_name", "build_models", "check_input_sizes", "compile_model", "create_callbacks",
+    "create_generators", "create_validation_dataset", "input_size_of", "monitored_metric", "set_batch_norm_momentum",
+    "write_training_info",
+)  # fmt: skip
+
+
+def __getattr__(name):
+    """``train.compile_model`` and the other names of :data:`MOVED_TO_TRAINING`, from ``training``."""
+    if name in MOVED_TO_TRAINING:
+        import training
+
+        return getattr(training, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 # --------------------------------------------------------------------------- command line
 
@@ -184,253 +190,6 @@ def _check_args(parser, args):
         parser.error(f"--resume {args.resume}: no such folder")
 
 
-# --------------------------------------------------------------------------- set-up
-
-
-def _seed_everything(args):
-    import keras
-
-    if args.seed is None:
-        args.seed = int.from_bytes(os.urandom(4), "little") % (2**31)
-        print(f"seed: {args.seed} (pass --seed {args.seed} to repeat this run)")
-    keras.utils.set_random_seed(args.seed)
-
-
-def create_generators(args):
-    """The training generator and the evaluation reader/generator.
-
-    Returns:
-        tuple: ``(train_generator, evaluation_generator)``; the evaluation one has no augmentation
-        and no shuffling, on ``--eval-split``.
-    """
-    import generators
-
-    common = {"batch_size": args.batch_size, "phi": args.phi, "input_size": args.input_size, "seed": args.seed}
-    train_generator = generators.create_generator(
-        args, train=True,
-        six_dof_augmentation=not args.no_6dof_augmentation,
-        color_augmentation=not args.no_color_augmentation,
-        **common,
-    )  # fmt: skip
-    evaluation_generator = generators.create_generator(
-        args, train=args.eval_split == "train",
-        six_dof_augmentation=False, color_augmentation=False, shuffle=False,
-        **common,
-    )  # fmt: skip
-    return train_generator, evaluation_generator
-
-
-def monitored_metric(args, generator):
-    """The metric whose best value is checkpointed, as the original chose it."""
-    if args.dataset_type == "linemod":
-        label = generator.object_id_to_label(args.object_id)
-        return "ADD-S" if generator.is_symmetric(label) else "ADD"
-    return "ADD(-S)"
-
-
-def build_models(args, num_classes):
-    """Training and prediction models, with ``--weights`` and the freezing options applied."""
-    import model as model_lib
-
-    weights = args.weights
-    if weights not in (None, "imagenet") and not os.path.isfile(weights):
-        raise SystemExit(f"--weights {weights}: file not found")
-    args.original_bifpn_outputs = _uses_original_wiring(args)
-    try:
-        models = model_lib.build_EfficientPose(
-            args.phi,
-            num_classes=num_classes,
-            freeze_bn=not args.no_freeze_bn,
-            freeze_backbone=args.freeze_backbone,
-            score_threshold=args.score_threshold,
-            input_size=args.input_size,
-            weights=weights,
-            original_bifpn_outputs=args.original_bifpn_outputs,
-        )
-    except (model_lib.WeightsUnavailableError, model_lib.WeightsMismatchError) as error:
-        raise SystemExit(f"--weights {weights}: {error}") from error
-    if args.bn_momentum is not None:
-        set_batch_norm_momentum(models[0], args.bn_momentum)
-    return models
-
-
-def _uses_original_wiring(args):
-    """The original's BiFPN wiring when fine-tuning its weights (COCO EfficientDet or EfficientPose
-    files were trained with it), or when resuming a run that used it."""
-    import convert_weights
-
-    if args.resume:
-        info_path = os.path.join(args.resume, run_config.FILENAME)
-        try:
-            return os.path.isfile(info_path) and run_config.RunConfig.read(info_path).original_bifpn_outputs
-        except run_config.RunConfigError as error:
-            raise SystemExit(f"--resume {args.resume}: {error}") from error
-    weights = args.weights
-    if weights in (None, "imagenet") or not convert_weights.is_original_weights_file(weights):
-        return False
-    print(f"--weights {weights}: the original EfficientPose/EfficientDet format; fine-tuning from it with "
-          "the original BiFPN wiring (original_bifpn_outputs)")  # fmt: skip
-    return True
-
-
-def set_batch_norm_momentum(training_model, momentum):
-    """Sets the moving-statistics momentum of every BatchNormalization layer (before tracing)."""
-    import keras
-
-    if not 0.0 <= momentum < 1.0:
-        raise SystemExit(f"--bn-momentum must be in [0, 1), got {momentum}")
-    for layer in training_model._flatten_layers(include_self=False):
-        if isinstance(layer, keras.layers.BatchNormalization):
-            layer.momentum = float(momentum)
-
-
-def compile_model(training_model, generator, args):
-    """Adam (``training.FusedAdam``) with the paper's clipnorm, the three losses and their weights."""
-    import losses
-
-    loss, loss_weights = losses.efficientpose_losses(generator.model_points_array(), loss_weights=args.loss_weights)
-    training_model.compile(
-        optimizer=training.FusedAdam(learning_rate=args.lr, clipnorm=ADAM_CLIPNORM),
-        loss=loss,
-        loss_weights=loss_weights,
-        run_eagerly=args.run_eagerly,
-        # keras' "auto" turns XLA on wherever a GPU is visible. The transformation loss gathers the
-        # positive anchors into dynamic shapes (tf.where), which XLA does not compile, and on CPU XLA
-        # runs the step about 10x slower than the plain graph.
-        jit_compile=False,
-    )
-
-
-def input_size_of(args):
-    """The network input size this run uses (``run_config.resolve_input_size``)."""
-    return run_config.resolve_input_size(args.phi, args.input_size)
-
-
-def check_input_sizes(training_model, *data_generators):
-    """The generators prepare images for the model's input: a mismatch is a bug, caught before training."""
-    model_size = int(training_model.inputs[0].shape[1])
-    for generator in data_generators:
-        if generator.input_size != model_size:
-            raise SystemExit(f"internal error: the data is prepared at {generator.input_size} px for a model "
-                             f"built at {model_size} px")  # fmt: skip
-
-
-def write_training_info(args, generator, snapshot_path, monitor):
-    """The run configuration (``training_info.json``) every command reads next to the checkpoints.
-
-    Returns:
-        run_config.RunConfig: what was written.
-    """
-    config = run_config.RunConfig(
-        phi=args.phi,
-        input_size=input_size_of(args),
-        num_classes=generator.num_classes(),
-        class_names=list(generator.class_names),
-        object_ids=[int(i) for i in generator.object_ids],
-        symmetric=[bool(flag) for flag in generator.symmetric_flags()],
-        diameters=[float(generator.diameters[label]) for label in range(generator.num_classes())],
-        models_info_path=_models_info_path(args, generator),
-        translation_scale=float(generator.translation_scale),
-        score_threshold=float(args.score_threshold),
-        dataset_type=args.dataset_type,
-        dataset_path=os.path.abspath(_dataset_path(args)),
-        object_id=getattr(args, "object_id", None),
-        monitor=monitor,
-        best_checkpoint=best_checkpoint_name(args, monitor),
-        last_checkpoint=training.LAST_WEIGHTS_FILENAME,
-        recipe=args.recipe,
-        original_bifpn_outputs=bool(getattr(args, "original_bifpn_outputs", False)),
-    )
-    config.write(os.path.join(snapshot_path, run_config.FILENAME))
-    return config
-
-
-def _models_info_path(args, generator):
-    """The dataset's models_info file (the readers do not expose it; the layouts fix its place)."""
-    path = getattr(generator, "models_info_path", None)
-    if path is None:
-        name = "models_info.json" if args.dataset_type == "bop" else "models_info.yml"
-        path = os.path.join(_dataset_path(args), "models", name)
-    return os.path.abspath(path) if os.path.isfile(path) else None
-
-
-def _dataset_path(args):
-    for name in ("linemod_path", "occlusion_path", "bop_path", "dataset_path", "path"):
-        if getattr(args, name, None):
-            return getattr(args, name)
-    return ""
-
-
-def best_checkpoint_name(args, monitor):
-    """File name of the best checkpoint, the original's pattern with Keras 3's weights suffix."""
-    return f"phi_{args.phi}_{args.dataset_type}_best_{monitor}.weights.h5"
-
-
-# --------------------------------------------------------------------------- callbacks
-
-
-def create_callbacks(args, training_model, prediction_model, evaluation_generator, monitor, chief, resume_state):
-    """The callbacks, in the order that makes each see the previous ones' log entries.
-
-    Order: NaN guard, warm-up, evaluation (adds the metrics to the logs), best checkpoint,
-    ReduceLROnPlateau, NaN fill-in, last checkpoint (saves the monitors' updated state), CSV log,
-    TensorBoard.
-    """
-    import keras
-
-    from eval.callback import Evaluate
-    from eval.evaluator import LOG_KEYS
-
-    resume_state = resume_state or {}
-    monitors_state = resume_state.get("monitors", {})
-    guard = training.NaNGuard()
-    budget = training.TimeBudget(args.time_budget)
-    decay_steps = args.epochs * args.steps if args.lr_schedule == "cosine" else None
-    callbacks = [guard, budget, training.LinearWarmup(args.lr, args.warmup_steps, decay_steps)]
-    if args.evaluation:
-        callbacks.append(Evaluate(
-            evaluation_generator,
-            prediction_model,
-            input_size=input_size_of(args),
-            every=args.eval_every,
-            last_epoch=args.epochs,
-            max_images=args.max_eval_images,
-            save_path=args.validation_image_save_path if chief else None,
-            tensorboard_dir=os.path.join(args.tensorboard_dir, "evaluation") if (chief and args.tensorboard_dir) else None,
-            guard=guard,
-            budget=budget,
-            verbose=args.verbose > 0,
-        ))  # fmt: skip
-    checkpoints = []
-    if args.snapshots and args.evaluation and chief:
-        checkpoints.append(training.BestCheckpoint(
-            os.path.join(args.snapshot_path, best_checkpoint_name(args, monitor)),
-            monitor=monitor, mode="max", guard=guard,
-            initial_best=monitors_state.get(monitor, {}).get("best"),
-            tie_breaker=PLATEAU_MONITOR,
-            initial_tie_best=monitors_state.get(monitor, {}).get("tie_best"),
-            verbose=args.verbose > 0,
-        ))  # fmt: skip
-    plateau = training.PlateauScheduler(
-        initial_state=monitors_state.get(PLATEAU_MONITOR),
-        monitor=PLATEAU_MONITOR, factor=PLATEAU_FACTOR, patience=PLATEAU_PATIENCE, verbose=1,
-        mode="min", min_delta=PLATEAU_MIN_DELTA, cooldown=0, min_lr=PLATEAU_MIN_LR,
-    )  # fmt: skip
-    schedulers = [plateau] if args.lr_schedule == "plateau" else []
-    callbacks += checkpoints + schedulers + [training.FillMissingLogs(LOG_KEYS if args.evaluation else ())]
-    if args.snapshots and chief:
-        callbacks.append(training.LastCheckpoint(
-            args.snapshot_path, args.steps, guard=guard, monitors=checkpoints + schedulers,
-            extra_state={"argv": getattr(args, "argv", None), "recipe": args.recipe, "seed": args.seed},
-        ))  # fmt: skip
-    if chief:
-        callbacks.append(keras.callbacks.CSVLogger(os.path.join(args.snapshot_path, "training_log.csv"),
-                                                   append=bool(args.resume)))
-        if args.tensorboard_dir:
-            callbacks.append(keras.callbacks.TensorBoard(log_dir=args.tensorboard_dir, write_graph=False))
-    return callbacks, guard
-
-
 # --------------------------------------------------------------------------- main
 
 
@@ -452,16 +211,10 @@ def main(argv=None):
     args.argv = argv
     if args.resume and args.snapshot_path != args.resume and "--snapshot-path" not in argv:
         args.snapshot_path = args.resume
+    import training  # Keras and TensorFlow, once the command line is known to be good
+
     # Fail on an unwritable output folder before any data is read or model built.
-    training.check_writable_dir(args.snapshot_path, "--snapshot-path")
-    if args.tensorboard_dir and importlib.util.find_spec("tensorboard") is None:
-        print("warning: the tensorboard package is not installed (pip install tensorboard); "
-              "no TensorBoard logs will be written", file=sys.stderr)
-        args.tensorboard_dir = ""
-    if args.tensorboard_dir:
-        training.check_writable_dir(args.tensorboard_dir, "--tensorboard-dir")
-    if args.validation_image_save_path:
-        training.check_writable_dir(args.validation_image_save_path, "--validation-image-save-path")
+    training.prepare_output_folders(args)
     resume_state = training.read_training_state(args.resume) if args.resume else None
 
     strategy = training.make_strategy(args.strategy)
@@ -470,21 +223,17 @@ def main(argv=None):
         raise SystemExit(f"--batch-size {args.batch_size} is the global batch of --strategy {args.strategy}; it "
                          f"must be a multiple of its {strategy.num_replicas_in_sync} replicas")
     chief = training.is_chief(strategy)
-    _seed_everything(args)
+    training.seed_everything(args)
 
     print("Creating the generators...")
-    train_generator, evaluation_generator = create_generators(args)
-    monitor = monitored_metric(args, evaluation_generator)
+    train_generator, evaluation_generator = training.create_generators(args)
+    monitor = training.monitored_metric(args, evaluation_generator)
     print(f"  {train_generator.size()} training images, {evaluation_generator.size()} {args.eval_split} images, "
-          f"{train_generator.num_classes()} classes; input {input_size_of(args)}; checkpoint on {monitor}")
+          f"{train_generator.num_classes()} classes; input {training.input_size_of(args)}; checkpoint on {monitor}")
 
     print("Building the model...")
-    with strategy.scope():
-        training_model, prediction_model = build_models(args, train_generator.num_classes())
-        if args.strategy == "multi-worker":
-            training_model = training.multi_worker_model(training_model)
-        compile_model(training_model, train_generator, args)
-    check_input_sizes(training_model, train_generator, evaluation_generator)
+    training_model, prediction_model = training.build_training_models(args, strategy, train_generator)
+    training.check_input_sizes(training_model, train_generator, evaluation_generator)
     initial_epoch = 0
     if args.resume:
         resume_state = training.restore_last_checkpoint(training_model, args.resume)
@@ -492,42 +241,24 @@ def main(argv=None):
         print(f"Resuming after epoch {initial_epoch}: step {resume_state['iterations']}, "
               f"learning rate {resume_state['learning_rate']:.3g}")
     if chief:
-        write_training_info(args, train_generator, args.snapshot_path, monitor)
+        training.write_training_info(args, train_generator, args.snapshot_path, monitor)
 
-    callbacks, guard = create_callbacks(
+    callbacks, guard = training.create_callbacks(
         args, training_model, prediction_model, evaluation_generator, monitor, chief, resume_state
     )
-    from generators.epoch import EpochDataset
-
-    dataset = EpochDataset(
-        train_generator, initial_epoch * args.steps, args.workers, args.multiprocessing, args.max_queue_size
-    )
-    validation_data = None
-    if args.compute_val_loss:
-        validation_data = create_validation_dataset(args)
     history = training_model.fit(
-        dataset,
+        training.training_dataset(args, train_generator, initial_epoch),
         steps_per_epoch=args.steps,
         epochs=args.epochs,
         initial_epoch=initial_epoch,
         callbacks=callbacks,
-        validation_data=validation_data,
+        validation_data=training.create_validation_dataset(args) if args.compute_val_loss else None,
         shuffle=False,  # the epoch dataset shuffles itself, per pass
         verbose=args.verbose,
     )
     if guard.diverged:
         raise training.TrainingDivergedError(guard.message)
     return history
-
-
-def create_validation_dataset(args):
-    """The test split as a finite PyDataset with targets, for ``--compute-val-loss``."""
-    import generators
-
-    return generators.create_generator(
-        args, train=False, batch_size=args.batch_size, phi=args.phi, input_size=args.input_size,
-        six_dof_augmentation=False, color_augmentation=False, shuffle=False, seed=args.seed,
-    )  # fmt: skip
 
 
 if __name__ == "__main__":

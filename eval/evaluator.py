@@ -4,8 +4,9 @@ Two layers, so that the scoring can be tested without a network:
 
 - :func:`evaluate_predictions` matches detections to ground truth and computes every metric from
   plain NumPy records;
-- :func:`predict_reader` runs a prediction model over a reader and produces those records, and
-  :func:`evaluate` chains the two.
+- :func:`predict_reader` runs a prediction model over a reader and produces those records (through
+  ``runtime.prediction``, the loop inference and benchmark time too), and :func:`evaluate` chains
+  the two.
 
 Matching (documented here because it decides what counts as a miss): per image and per object
 label, detections of that label are taken in descending score order and each is paired with the
@@ -24,11 +25,19 @@ Example:
 import dataclasses
 import os
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
+from core import drawing
+from core.geometry import axis_angle_to_matrix, cuboid_corners
 from eval import metrics
-from geometry import axis_angle_to_matrix
+from runtime.detections import kept_detections
+from runtime.prediction import (
+    Frame,
+    predict_frames,
+    predict_image,  # noqa: F401  (part of this module's API: quantisation scores with it)
+)
 
 # Log keys follow the original EfficientPose callback, so that curves and monitors carry over.
 ADD_KEY = "ADD"
@@ -172,8 +181,6 @@ _MISS = {"add": np.inf, "adds": np.inf, "proj2d": np.inf, "te": np.inf, "re": np
 
 def _valid_detections(prediction):
     """One image's prediction record in float64 with its padded (label -1) entries dropped."""
-    import runtime
-
     record = {
         "boxes": np.asarray(prediction["boxes"], dtype=np.float64).reshape(-1, 4),
         "scores": np.asarray(prediction["scores"], dtype=np.float64).reshape(-1),
@@ -181,7 +188,7 @@ def _valid_detections(prediction):
         "rotations": np.asarray(prediction["rotations"], dtype=np.float64).reshape(-1, 3),
         "translations": np.asarray(prediction["translations"], dtype=np.float64).reshape(-1, 3),
     }
-    return runtime.kept_detections({name: value[None] for name, value in record.items()})
+    return kept_detections({name: value[None] for name, value in record.items()})
 
 
 def collect_instance_errors(predictions, ground_truths, objects):
@@ -382,58 +389,46 @@ def ground_truth_record(reader, index):
     return record
 
 
-def predict_image(predictor, image, camera_matrix, input_size, translation_scale=None):
-    """Runs a model on one RGB image with the training preprocessing.
+def predict_reader(prediction_model, reader, input_size, translation_scale=None, progress=True, on_image=None,
+                   indices=None, warm_up=False):
+    """Runs the model over the images of a reader (``runtime.prediction.predict_frames``).
 
     Args:
-        predictor (runtime.Predictor | keras.Model): any runtime's predictor (Keras, SavedModel,
-            ONNX, OpenVINO, TFLite), or a Keras prediction model (wrapped by ``runtime.as_predictor``).
-        image (np.ndarray): (H, W, 3) uint8 RGB.
-        camera_matrix (np.ndarray): (3, 3) of the original image.
-        input_size (int): network input side S.
-        translation_scale (float | None): dataset units per network depth unit; None uses the
-            default of ``camera_parameters_vector``.
-
-    Returns:
-        dict: ``boxes, scores, labels, rotations, translations`` of this image (padding kept).
-    """
-    import runtime
-    from generators.common import camera_parameters_vector, preprocess_image
-
-    network_image, image_scale = preprocess_image(image, input_size)
-    if translation_scale is None:
-        camera = camera_parameters_vector(camera_matrix, image_scale)
-    else:
-        camera = camera_parameters_vector(camera_matrix, image_scale, translation_scale=translation_scale)
-    outputs = runtime.as_predictor(predictor).predict(network_image[None], camera[None])
-    return {name: np.asarray(outputs[name])[0] for name in ("boxes", "scores", "labels", "rotations", "translations")}
-
-
-def predict_reader(prediction_model, reader, input_size, translation_scale=None, progress=True, on_image=None):
-    """Runs the model over every image of a reader.
-
-    Args:
-        prediction_model (keras.Model): the prediction model.
+        prediction_model (runtime.Predictor | keras.Model): any runtime's predictor (Keras,
+            SavedModel, ONNX, OpenVINO, TFLite), or a Keras prediction model.
         reader: a ``generators`` reader.
         input_size (int): network input side.
-        translation_scale (float | None): see :func:`predict_image`.
+        translation_scale (float | None): dataset units per network depth unit (None: the default).
         progress (bool): show a tqdm bar.
         on_image (callable | None): ``on_image(index, image, prediction, ground_truth)``, e.g. to
             save visualisations.
+        indices (Iterable[int] | None): the images to predict (default: all).
+        warm_up (bool): predict the first image once untimed first (``predict_frames``), so that
+            its time leaves out the graph tracing.
 
     Returns:
-        tuple[list[dict], list[dict]]: prediction and ground-truth records per image.
+        tuple[list[dict], list[dict], list[float]]: prediction records (``boxes, scores, labels,
+        rotations, translations, rotation_matrices``, padding kept) and ground-truth records per
+        image, and the seconds from the loaded image to its poses.
     """
-    predictions, ground_truths = [], []
-    for index in tqdm(range(reader.size()), desc="Evaluating", disable=not progress, leave=False):
-        image = reader.load_image(index)
-        truth = ground_truth_record(reader, index)
-        prediction = predict_image(prediction_model, image, truth["camera_matrix"], input_size, translation_scale)
+    indices = range(reader.size()) if indices is None else indices
+
+    def frames():
+        for index in tqdm(indices, desc="Evaluating", disable=not progress, leave=False):
+            image = reader.load_image(index)
+            truth = ground_truth_record(reader, index)
+            yield Frame(image, truth["camera_matrix"], (index, truth))
+
+    predictions, ground_truths, times = [], [], []
+    for frame, prediction, seconds in predict_frames(prediction_model, frames(), translation_scale, keep_padding=True,
+                                                     input_size=input_size, warm_up=warm_up):  # fmt: skip
+        index, truth = frame.tag
         predictions.append(prediction)
         ground_truths.append(truth)
+        times.append(seconds[-1])
         if on_image is not None:
-            on_image(index, image, prediction, truth)
-    return predictions, ground_truths
+            on_image(index, frame.image, prediction, truth)
+    return predictions, ground_truths, times
 
 
 def evaluate(prediction_model, reader, input_size, objects=None, translation_scale=None, progress=True,
@@ -445,7 +440,7 @@ def evaluate(prediction_model, reader, input_size, objects=None, translation_sca
         reader: a ``generators`` reader (validation split, no augmentation).
         input_size (int): network input side.
         objects (dict[int, ObjectInfo] | None): defaults to :func:`object_infos_from_reader`.
-        translation_scale (float | None): see :func:`predict_image`.
+        translation_scale (float | None): see :func:`predict_reader`.
         progress (bool): show a tqdm bar.
         save_path (str | None): a folder for images with ground-truth and predicted cuboids.
         **metric_options: thresholds passed to :func:`evaluate_predictions`.
@@ -459,33 +454,23 @@ def evaluate(prediction_model, reader, input_size, objects=None, translation_sca
     if save_path is not None:
         os.makedirs(save_path, exist_ok=True)
         on_image = _image_saver(reader, save_path)
-    predictions, ground_truths = predict_reader(
+    predictions, ground_truths, _ = predict_reader(
         prediction_model, reader, input_size, translation_scale, progress=progress, on_image=on_image
     )
     return evaluate_predictions(predictions, ground_truths, objects, **metric_options)
 
 
 GROUND_TRUTH_COLOR = (0, 255, 0)
-# Projected corners beyond this many pixels are an untrained network's nonsense; OpenCV would
-# overflow drawing them.
-MAX_DRAWN_COORDINATE = 1e5
 
 
 def _image_saver(reader, save_path):
     """A per-image hook drawing ground-truth (green) and predicted (class colour) cuboids."""
-    import cv2
-
-    import visualization
-    from geometry import cuboid_corners
-
     corners = {label: cuboid_corners(reader.models_info[label]) for label in range(reader.num_classes())}
 
     def draw(canvas, label, rotation, translation, K, color, text):
-        if not (np.all(np.isfinite(rotation)) and np.all(np.isfinite(translation))):
-            return
-        if np.max(np.abs(translation[:2])) > MAX_DRAWN_COORDINATE * max(translation[2], 1e-6) / K[0, 0]:
-            return
-        visualization.draw_pose(canvas, rotation, translation, K, corners[label], color, text)
+        # An untrained network's nonsense poses are left out (OpenCV cannot draw them).
+        if drawing.is_drawable(corners[label], rotation, translation, K):
+            drawing.draw_pose(canvas, rotation, translation, K, corners[label], color, text)
 
     def save(index, image, prediction, truth):
         canvas = np.ascontiguousarray(image).copy()
@@ -497,7 +482,7 @@ def _image_saver(reader, save_path):
             detections["labels"], detections["scores"], detections["rotations"], detections["translations"]
         ):
             text = f"{reader.class_names[int(label)]} {score:.2f}"
-            draw(canvas, int(label), rotation, translation, K, visualization.label_color(label), text)
+            draw(canvas, int(label), rotation, translation, K, drawing.label_color(label), text)
         cv2.imwrite(os.path.join(save_path, f"{index:06d}.png"), cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
 
     return save

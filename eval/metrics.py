@@ -12,7 +12,7 @@ Example:
 import numpy as np
 from scipy.spatial import cKDTree
 
-from geometry import check_rotation_matrix, project_points
+from core.geometry import check_rotation_matrix, project_points
 
 # ADD(-S) counts a pose as correct below 10 % of the model diameter (Hinterstoisser et al. 2012).
 ADD_THRESHOLD = 0.1

@@ -2,8 +2,8 @@
 
 A reader (``linemod.py``, ``occlusion.py``, ``bop.py``) parses its on-disk layout and implements
 ``load_image``, ``load_mask``, ``load_camera_matrix``, ``_read_annotations`` and ``size``; this
-module turns a sample into network inputs and targets (docs/CONVENTIONS.md). ``preprocess_image``
-and ``camera_parameters_vector`` are module-level so inference preprocesses exactly as training.
+module turns a sample into network inputs and targets (docs/CONVENTIONS.md). The image and camera
+preprocessing is ``core.preprocessing``'s, the one copy inference and evaluation use too.
 
 Example:
     >>> from generators.linemod import LinemodGenerator  # doctest: +SKIP
@@ -16,14 +16,22 @@ import math
 import os
 import warnings
 
-import cv2
 import keras
 import numpy as np
 
-import anchors as anchor_lib
-import geometry
 from augmentor.color import ColorAugmenter
 from augmentor.six_dof import augment_6dof
+from core import anchors as anchor_lib
+from core import geometry
+from core.geometry import DEFAULT_TRANSLATION_SCALE
+from core.preprocessing import (  # noqa: F401  (the one preprocessing, also reached from here)
+    PAD_PIXEL,
+    camera_parameters_vector,
+    pad_image,
+    preprocess_image,
+    resize_image,
+)
+from core.run_config import resolve_input_size
 from generators.files import (  # noqa: F401  (DatasetError and the Linemod names: part of this module's API)
     LINEMOD_OBJECT_NAMES,
     LINEMOD_SYMMETRIC_OBJECTS,
@@ -35,84 +43,20 @@ from generators.files import (  # noqa: F401  (DatasetError and the Linemod name
 from generators.object_models import (
     DEFAULT_NUM_MODEL_POINTS,
 )
-from geometry import DEFAULT_TRANSLATION_SCALE
-from run_config import resolve_input_size
 
 # 6D augmentation ranges (Bukschat & Vetter 2020, Sec. 3.5): rotation in degrees, image scale.
 ROTATION_RANGE_DEGREES = (0.0, 360.0)
 SCALE_RANGE = (0.7, 1.3)
-# ImageNet statistics of RGB values in [0, 1]: the network normalises (x / 255 - mean) / std in-graph
-# (model._set_imagenet_normalization), as the original EfficientPose does in its generator.
-IMAGENET_MEAN_RGB = (0.485, 0.456, 0.406)
-IMAGENET_STD_RGB = (0.229, 0.224, 0.225)
-# The padding pixel: the original pads with 0 after normalisation, i.e. with the mean pixel.
-PAD_PIXEL = tuple(255.0 * mean for mean in IMAGENET_MEAN_RGB)
 TARGET_KEYS = ("classification", "regression", "transformation")
+# The annotation boxes are exclusive (x2, y2 one past the last pixel, ``boxes_from_mask``); the
+# original's are the mask's [min col, min row, max col, max row], inclusive, and its anchor targets
+# (IoU with the +1 pixel convention, box deltas) are computed from those. compute_targets subtracts
+# this before scaling to the network input.
+EXCLUSIVE_TO_INCLUSIVE_BOX = np.array([0.0, 0.0, 1.0, 1.0])
 
 # --------------------------------------------------------------------------------------------
 # Preprocessing shared with inference
 # --------------------------------------------------------------------------------------------
-
-
-def resize_image(image, input_size):
-    """Resizes so that the longer side is ``input_size`` (cv2.INTER_LINEAR).
-
-    Args:
-        image (np.ndarray): (H, W, 3) image.
-        input_size (int): target length of the longer side.
-
-    Returns:
-        tuple[np.ndarray, float]: the resized image (same dtype) and the factor image_scale.
-    """
-    height, width = image.shape[:2]
-    image_scale = input_size / max(height, width)
-    resized_width = min(input_size, round(width * image_scale))
-    resized_height = min(input_size, round(height * image_scale))
-    resized = cv2.resize(image, (resized_width, resized_height), interpolation=cv2.INTER_LINEAR)
-    return resized, float(image_scale)
-
-
-def pad_image(image, input_size):
-    """Pads right and bottom to (S, S, 3) float32 with the mean pixel (``PAD_PIXEL``).
-
-    The original normalises first and pads with 0, so its padding is the mean pixel; padding
-    with the same value here gives the network the same input.
-    """
-    padded = np.empty((input_size, input_size, 3), dtype=np.float32)
-    padded[...] = PAD_PIXEL
-    padded[: image.shape[0], : image.shape[1]] = image
-    return padded
-
-
-def preprocess_image(image, input_size):
-    """Resizes the longer side to ``input_size`` and pads right and bottom to a square (mean pixel).
-
-    Pixel values stay in [0, 255]: ``keras.applications.EfficientNet*`` normalises in-graph.
-
-    Args:
-        image (np.ndarray): (H, W, 3) RGB uint8.
-        input_size (int): side S of the square network input.
-
-    Returns:
-        tuple[np.ndarray, float]: (S, S, 3) float32 image and the resize factor image_scale.
-    """
-    resized, image_scale = resize_image(image, input_size)
-    return pad_image(resized, input_size), image_scale
-
-
-def camera_parameters_vector(camera_matrix, image_scale, translation_scale=DEFAULT_TRANSLATION_SCALE):
-    """The camera input a = (f_x, f_y, p_x, p_y, translation_scale, image_scale).
-
-    Args:
-        camera_matrix (np.ndarray): (3, 3) K of the original, un-resized image.
-        image_scale (float): factor from :func:`preprocess_image`.
-        translation_scale (float): dataset units per network depth unit.
-
-    Returns:
-        np.ndarray: (6,) float32.
-    """
-    K = np.asarray(camera_matrix, dtype=np.float64)
-    return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], translation_scale, image_scale], dtype=np.float32)
 
 
 def project_centers(translations, camera_matrix):
@@ -388,6 +332,8 @@ class Generator(keras.utils.PyDataset):
         angle = float(rng.uniform(*ROTATION_RANGE_DEGREES))
         scale = float(rng.uniform(*SCALE_RANGE))
         rotations = geometry.axis_angle_to_matrix(annotations["rotations"].reshape(-1, 3))
+        # augment_6dof takes the angle as the original's augmentation does, so a drawn (angle,
+        # scale) gives the original's image and pose.
         warped_image, warped_mask, warped_rotations, warped_translations = augment_6dof(
             image, mask, rotations, annotations["translations"], camera_matrix, angle, scale
         )
@@ -407,7 +353,8 @@ class Generator(keras.utils.PyDataset):
         """Per-anchor targets of one image from annotations in original-image pixels."""
         scaled = {
             "labels": annotations["labels"],
-            "bboxes": np.asarray(annotations["bboxes"], dtype=np.float64) * image_scale,
+            "bboxes": (np.asarray(annotations["bboxes"], dtype=np.float64) - EXCLUSIVE_TO_INCLUSIVE_BOX)
+            * image_scale,
             "rotations": annotations["rotations"],
             "translations": annotations["translations"],
             "centers": project_centers(annotations["translations"], camera_matrix) * image_scale,

@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import yaml
 
-import geometry
-from generators.object_models import load_ply, sample_model_points
+from core import geometry
+from generators.object_models import load_ply, original_model_points
 
 # Tolerance on |RᵀR − I| for poses read from disk: real LM-O annotations deviate by up to 0.0094
 # (det up to 1.014), so they are accepted and projected onto the nearest rotation; a larger
@@ -201,12 +201,13 @@ def boxes_from_mask(mask, mask_values):
 
 
 def _model_points(path, num_points):
-    """Sampled model points, cached per (file, modification time): ASCII PLYs take ~1 s to parse,
-    and training builds a training and an evaluation generator over the same models."""
+    """The original's loss model points (``original_model_points``), cached per (file, modification
+    time): ASCII PLYs take ~1 s to parse, and training builds a training and an evaluation
+    generator over the same models."""
     require_file(path, "model file")
     return _cached_model_points(path, os.path.getmtime(path), num_points).copy()
 
 
 @functools.lru_cache(maxsize=64)
 def _cached_model_points(path, modification_time, num_points):
-    return sample_model_points(load_ply(path)["points"], num_points).astype(np.float32)
+    return original_model_points(load_ply(path)["points"], num_points).astype(np.float32)

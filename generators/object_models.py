@@ -260,6 +260,29 @@ def sample_model_points(points, num_points=DEFAULT_NUM_MODEL_POINTS, seed=0):
     return points[np.sort(chosen)]
 
 
+def original_model_points(points, num_points=DEFAULT_NUM_MODEL_POINTS):
+    """The model points the original EfficientPose's transformation loss uses.
+
+    Every step-th vertex in file order, step = V // num_points - 1, the first ``num_points`` of
+    them (for obj_08's 12,655 vertices: step 24). Models with fewer than 2 * num_points vertices
+    take the first ``num_points`` (step 1). With fewer than ``num_points`` the original pads with
+    zeros, i.e. points at the model origin that count in ADD; here they fall back to
+    :func:`sample_model_points` (cyclic repetition), which keeps every point on the model.
+
+    Args:
+        points (np.ndarray): (V, 3) model vertices.
+        num_points (int): M.
+
+    Returns:
+        np.ndarray: (num_points, 3) float64.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or num_points <= 0 or len(points) < num_points:
+        return sample_model_points(points, num_points)  # which also refuses malformed input
+    step = max(len(points) // num_points - 1, 1)
+    return points[::step][:num_points]
+
+
 def model_diameter(points):
     """Maximum distance between two model vertices (exact).
 

@@ -4,7 +4,7 @@
 #
 #   bash scripts/custom_objects.sh PYTHON OUT_DIR [MODELS_DIR]
 #
-# The defaults are the tiny scale that tests/test_custom_objects.py runs in CI (2 LM-O models,
+# The defaults are the tiny scale that tests/e2e/test_custom_objects.py runs in CI (2 LM-O models,
 # 24 images, 3 training steps at input 128): it checks that the commands work, not that the model
 # learns. For a real run set NUM_IMAGES=2000 TRAIN_SCALE="" (the cpu-demo recipe alone) or see the
 # GPU recipe in the document.

@@ -9,7 +9,7 @@
 # GPU memory of each, and whether XLA compiles the loss and a training step. It stops after
 # GPU_CHECK_TIMEOUT seconds (default 480, the 8-minute budget); the JSON keeps every section
 # finished by then. Without a GPU it runs a toy dry mode (φ=0 at 128, 2 steps) that CI runs
-# (tests/test_gpu_check.py). PYTHON picks the interpreter (default: .venv/bin/python).
+# (tests/e2e/test_gpu_check.py). PYTHON picks the interpreter (default: .venv/bin/python).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY="${PYTHON:-.venv/bin/python}"

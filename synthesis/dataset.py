@@ -5,7 +5,7 @@ import pathlib
 import numpy as np
 from tqdm import tqdm
 
-from geometry import LINEMOD_CAMERA_MATRIX, LINEMOD_IMAGE_SIZE
+from core.geometry import LINEMOD_CAMERA_MATRIX, LINEMOD_IMAGE_SIZE
 from synthesis.meshes import make_objects
 from synthesis.scenes import _Backgrounds, _scene_record, render_scene
 from synthesis.user_models import check_models_fit, load_user_objects

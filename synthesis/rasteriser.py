@@ -1,6 +1,6 @@
 """A vectorised NumPy z-buffer rasteriser with Lambertian shading (no OpenGL, no GPU).
 
-The synthetic datasets and the VSD pose error (``eval/bop_metrics.py``) share it, so a
+The synthetic datasets and the VSD pose error (``eval/bop/metrics.py``) share it, so a
 ground-truth pose renders the depth it was written with.
 """
 
@@ -8,7 +8,7 @@ import dataclasses
 
 import numpy as np
 
-from geometry import project_points
+from core.geometry import project_points
 from synthesis.meshes import Mesh
 
 
@@ -149,7 +149,7 @@ def render(
 def render_depth(points, faces, rotation, translation, camera_matrix, width, height):
     """Z-buffer depth image of one posed mesh, with the rasteriser that draws the datasets.
 
-    The VSD pose error (eval/bop_metrics.py) compares such renders with a scene's depth image;
+    The VSD pose error (eval/bop/metrics.py) compares such renders with a scene's depth image;
     using the same rasteriser as the synthetic depth keeps a ground-truth pose at zero error.
 
     Args:

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from geometry import project_points
+from core.geometry import project_points
 from synthesis.rasteriser import render
 
 BACKGROUND_IMAGES = (

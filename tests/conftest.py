@@ -36,8 +36,9 @@ def lmo_sample():
 # collection order. The slowest files (measured with --durations on 2 cores) go first, so that the
 # two workers finish together instead of one running a long file alone at the end.
 SLOWEST_FIRST = (
-    "test_evaluate.py", "test_export.py", "test_custom_objects.py", "test_train.py", "test_resume.py",
-    "test_cli_errors.py", "test_original_weights.py", "test_inference.py", "test_serialization.py",
+    "test_evaluate.py", "test_export.py", "test_custom_objects.py", "test_train.py", "test_training_parity.py",
+    "test_debug.py", "test_resume.py", "test_cli_errors.py", "test_original_weights.py", "test_inference.py",
+    "test_serialization.py",
     "test_gpu_check.py", "test_benchmark.py", "test_model.py",
 )  # fmt: skip
 

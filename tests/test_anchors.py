@@ -2,16 +2,17 @@
 import numpy as np
 import pytest
 
-import anchors as anchor_lib
+from core import anchors as anchor_lib
 
 
-def _iou_reference(box, anchor):
-    """Plain-Python IoU of two x1, y1, x2, y2 boxes."""
-    width = max(0.0, min(box[2], anchor[2]) - max(box[0], anchor[0]))
-    height = max(0.0, min(box[3], anchor[3]) - max(box[1], anchor[1]))
+def _iou_reference(box, anchor, pixel_offset=0.0):
+    """Plain-Python IoU of two x1, y1, x2, y2 boxes; pixel_offset 1 counts pixels inclusively."""
+    width = max(0.0, min(box[2], anchor[2]) - max(box[0], anchor[0]) + pixel_offset)
+    height = max(0.0, min(box[3], anchor[3]) - max(box[1], anchor[1]) + pixel_offset)
     intersection = width * height
-    union = (box[2] - box[0]) * (box[3] - box[1]) + (anchor[2] - anchor[0]) * (anchor[3] - anchor[1]) - intersection
-    return intersection / union
+    box_area = (box[2] - box[0] + pixel_offset) * (box[3] - box[1] + pixel_offset)
+    anchor_area = (anchor[2] - anchor[0] + pixel_offset) * (anchor[3] - anchor[1] + pixel_offset)
+    return intersection / (box_area + anchor_area - intersection)
 
 
 @pytest.mark.parametrize("size, expected", [(512, 49104), (640, 76725), (256, 12276)])
@@ -55,45 +56,82 @@ def test_iou_matches_reference_loop():
     expected = np.array([[_iou_reference(b, a) for a in anchors] for b in boxes])
     np.testing.assert_allclose(anchor_lib.compute_iou(boxes, anchors, dtype=np.float64), expected, atol=1e-12)
     np.testing.assert_allclose(anchor_lib.compute_iou(boxes, anchors), expected, atol=1e-6)
+    inclusive = np.array([[_iou_reference(b, a, pixel_offset=1.0) for a in anchors] for b in boxes])
+    np.testing.assert_allclose(anchor_lib.compute_iou(boxes, anchors, np.float64, pixel_offset=1.0), inclusive,
+                               atol=1e-12)  # fmt: skip
+    # By hand: a 10 x 10-pixel box [0, 0, 9, 9] against [0, 0, 9, 3.5]: 10 * 4.5 / 100.
+    assert anchor_lib.compute_iou([[0, 0, 9, 9]], [[0, 0, 9, 3.5]], np.float64, 1.0)[0, 0] == pytest.approx(0.45)
+
+
+def test_anchors_follow_the_original_float32_recipe():
+    """The original's anchors: float32 scales and ratios, float64 w = sqrt((size·scale)² / ratio)."""
+    anchors, _ = anchor_lib.anchors_for_shape((128, 128))
+    scales = np.float32([1.0, 2 ** (1 / 3), 2 ** (2 / 3)]).astype(np.float64)
+    ratios = np.float32([1.0, 0.5, 2.0]).astype(np.float64)
+    expected = []
+    for scale in scales:  # scale-major
+        for ratio in ratios:
+            width = np.sqrt((32 * scale) ** 2 / ratio)
+            height = width * ratio
+            expected.append([4 - width / 2, 4 - height / 2, 4 + width / 2, 4 + height / 2])
+    np.testing.assert_array_equal(anchors[:9], np.float32(expected))
 
 
 def test_hand_made_states():
-    # One gt box [0, 0, 10, 10]; anchors with IoU 1, 0.45, 0.3 (and nothing better for gt 2).
+    """The original's rules, worked by hand with its inclusive-pixel IoU (+1 on every side).
+
+    gt 0 = [0, 0, 9, 9] (10 x 10 pixels); gt 1 = [100, 100, 109, 102] (10 x 3); gt 2 = [200, 200,
+    239, 239] (40 x 40) and gt 3 = [200, 200, 204, 204] (5 x 5) inside it.
+    """
     anchors = np.array(
         [
-            [0, 0, 10, 10],  # IoU 1 with gt 0 -> positive
-            [0, 0, 10, 4.5],  # IoU 0.45 -> ignored
-            [0, 0, 10, 3.0],  # IoU 0.3 -> negative
-            [100, 100, 110, 110],  # IoU 0.3 with gt 1, its best -> forced positive
+            [0, 0, 9, 9],  # IoU 1 with gt 0 -> positive
+            [0, 0, 9, 3.5],  # IoU 10 * 4.5 / 100 = 0.45 -> ignored
+            [0, 0, 9, 3.0],  # IoU 10 * 4 / 100 = 0.4 exactly -> negative (ignored only above 0.4)
+            [100, 100, 109, 109],  # IoU 30 / 100 = 0.3 with gt 1, its best anchor -> forced positive
             [500, 500, 510, 510],  # no overlap -> negative
+            [200, 200, 239, 239],  # IoU 1 with gt 2 -> positive
+            # gt 3's best anchor: IoU 25 / 400 with gt 3, 400 / 1600 = 0.25 with gt 2. Forced positive,
+            # but with the targets of ITS best box, gt 2 (the original's rule).
+            [200, 200, 219, 219],
         ],
         dtype=np.float32,
     )
-    translation_anchors = np.array([[5, 5, 8], [5, 2.25, 8], [5, 1.5, 8], [105, 105, 8], [505, 505, 8]], np.float32)
+    translation_anchors = np.array([[4.5, 4.5, 8], [4.5, 1.75, 8], [4.5, 1.5, 8], [104.5, 104.5, 8], [505, 505, 8],
+                                    [219.5, 219.5, 8], [209.5, 209.5, 8]], np.float32)  # fmt: skip
     annotations = {
-        "labels": np.array([1, 0]),
-        "bboxes": np.array([[0, 0, 10, 10], [100, 100, 110, 103]], dtype=np.float64),
-        "rotations": np.array([[0.1, 0.2, 0.3], [0.0, 0.0, 1.0]]),
-        "translations": np.array([[10.0, 20.0, 1000.0], [0.0, 0.0, 500.0]]),
-        "centers": np.array([[6.0, 5.0], [105.0, 101.0]]),
+        "labels": np.array([1, 0, 2, 3]),
+        "bboxes": np.array([[0, 0, 9, 9], [100, 100, 109, 102], [200, 200, 239, 239], [200, 200, 204, 204]], np.float64),
+        "rotations": np.array([[0.1, 0.2, 0.3], [0.0, 0.0, 1.0], [0.5, 0.0, 0.0], [0.0, 0.7, 0.0]]),
+        "translations": np.array([[10.0, 20.0, 1000.0], [0.0, 0.0, 500.0], [1.0, 2.0, 600.0], [3.0, 4.0, 700.0]]),
+        "centers": np.array([[5.5, 4.5], [104.5, 100.5], [219.5, 219.5], [202.0, 202.0]]),
     }
-    targets = anchor_lib.compute_targets(anchors, translation_anchors, annotations, num_classes=2, symmetric_labels={1})
-    states = [1, -1, 0, 1, 0]
+    targets = anchor_lib.compute_targets(anchors, translation_anchors, annotations, num_classes=4, symmetric_labels={1})
+    states = [1, -1, 0, 1, 0, 1, 1]
     for key in ("classification", "regression"):
         np.testing.assert_array_equal(targets[key][:, -1], states)
     np.testing.assert_array_equal(targets["transformation"][:, anchor_lib.STATE_COLUMN], states)
-    np.testing.assert_array_equal(targets["classification"][:, :2], [[0, 1], [0, 0], [0, 0], [1, 0], [0, 0]])
+    expected_labels = np.zeros((7, 4))
+    expected_labels[[0, 3, 5, 6], [1, 0, 2, 2]] = 1
+    np.testing.assert_array_equal(targets["classification"][:, :4], expected_labels)
     transformation = targets["transformation"]
     np.testing.assert_allclose(transformation[0, anchor_lib.ROTATION_COLUMNS], [0.1, 0.2, 0.3], atol=1e-7)
     np.testing.assert_allclose(transformation[0, anchor_lib.TRANSLATION_COLUMNS], [10, 20, 1000])
-    # Offset = (centre - anchor centre) / stride, by hand: ((6 - 5) / 8, 0).
+    # The forced anchor of gt 3 carries gt 2's pose and box.
+    np.testing.assert_allclose(transformation[6, anchor_lib.TRANSLATION_COLUMNS], [1, 2, 600])
+    np.testing.assert_allclose(transformation[6, anchor_lib.ROTATION_COLUMNS], [0.5, 0, 0], atol=1e-7)
+    # Offset = (centre - anchor centre) / stride, by hand: ((5.5 - 4.5) / 8, 0).
     np.testing.assert_allclose(transformation[0, anchor_lib.CENTER_OFFSET_COLUMNS], [0.125, 0.0])
     np.testing.assert_allclose(transformation[3, anchor_lib.CENTER_OFFSET_COLUMNS], [0.0, -0.5])
+    np.testing.assert_allclose(transformation[6, anchor_lib.CENTER_OFFSET_COLUMNS], [10 / 8, 10 / 8])
     assert transformation[0, anchor_lib.SYMMETRIC_COLUMN] == 1 and transformation[3, anchor_lib.SYMMETRIC_COLUMN] == 0
-    assert transformation[0, anchor_lib.CLASS_COLUMN] == 1 and transformation[3, anchor_lib.CLASS_COLUMN] == 0
-    # Box deltas (ty, tx, th, tw) of the forced anchor, by hand (EfficientDet encoding, as the original):
-    # anchor centre y 105, height 10; gt centre y 101.5, height 3: ty = -3.5 / 10, th = log(3 / 10).
-    np.testing.assert_allclose(targets["regression"][3, :4], [-0.35, 0, np.log(0.3), 0], atol=1e-6)
+    np.testing.assert_array_equal(transformation[[0, 3, 5, 6], anchor_lib.CLASS_COLUMN], [1, 0, 2, 2])
+    # Box deltas (ty, tx, th, tw), by hand (EfficientDet encoding, no +1 in the sizes, as the original):
+    # forced anchor of gt 1: anchor centre y 104.5, height 9; gt centre y 101, height 2.
+    np.testing.assert_allclose(targets["regression"][3, :4], [-3.5 / 9, 0, np.log(2 / 9), 0], atol=1e-6)
+    # Forced anchor of gt 3, encoded against gt 2: centres 209.5 -> 219.5, sizes 19 -> 39.
+    np.testing.assert_allclose(targets["regression"][6, :4], [10 / 19, 10 / 19, np.log(39 / 19), np.log(39 / 19)],
+                               atol=1e-6)  # fmt: skip
 
 
 def test_no_annotations_gives_all_negative():
@@ -133,7 +171,8 @@ def test_decoding_targets_recovers_ground_truth():
     np.testing.assert_array_equal(transformation[:, 8], annotations["labels"][owner] == 2)
     classification = targets["classification"][positive]
     np.testing.assert_array_equal(np.argmax(classification[:, :4], axis=1), annotations["labels"][owner])
-    # Every positive anchor overlaps its box at IoU >= 0.5 unless it is that box's best anchor.
-    iou = anchor_lib.compute_iou(boxes, anchors[positive])[owner, np.arange(len(positive))]
-    best = np.argmax(anchor_lib.compute_iou(boxes, anchors), axis=1)
+    # Every positive anchor overlaps its box at IoU >= 0.5 (inclusive pixels) unless it is some
+    # box's best anchor.
+    iou = anchor_lib.compute_iou(boxes, anchors[positive], np.float64, 1.0)[owner, np.arange(len(positive))]
+    best = np.argmax(anchor_lib.compute_iou(boxes, anchors, np.float64, 1.0), axis=1)
     assert np.all((iou >= 0.5) | np.isin(positive, best))

@@ -6,9 +6,9 @@ import pytest
 import synthesize
 from augmentor.color import OPERATIONS, ColorAugmenter
 from augmentor.six_dof import augment_6dof
+from core.geometry import axis_angle_to_matrix, rotation_z
 from generators.bop import BOPGenerator
 from generators.occlusion import OcclusionGenerator
-from geometry import axis_angle_to_matrix, rotation_z
 
 MIN_INSIDE = 0.95
 INPUT_SIZE = 256
@@ -94,19 +94,37 @@ def test_scale_changes_only_depth_and_keeps_rotation_orthonormal(scale):
     assert warped.shape == image.shape
     np.testing.assert_allclose(new_translations[:, 2], translations[:, 2] / scale, rtol=0, atol=1e-9)
     theta = np.deg2rad(angle)
-    # Hand-written in-plane rotation (cv2's sign: counter-clockwise as displayed, y down).
-    expected_xy = np.column_stack([np.cos(theta) * translations[:, 0] + np.sin(theta) * translations[:, 1],
-                                   -np.sin(theta) * translations[:, 0] + np.cos(theta) * translations[:, 1]])
+    # Hand-written in-plane rotation with the original's sign: right-handed by θ about the optical
+    # axis, i.e. clockwise as displayed (y down).
+    expected_xy = np.column_stack([np.cos(theta) * translations[:, 0] - np.sin(theta) * translations[:, 1],
+                                   np.sin(theta) * translations[:, 0] + np.cos(theta) * translations[:, 1]])
     np.testing.assert_allclose(new_translations[:, :2], expected_xy, atol=1e-9)
     for rotation in new_rotations:
         np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-12)
         assert np.linalg.det(rotation) == pytest.approx(1.0, abs=1e-12)
-    # The object centre projects to where cv2 moved its pixel (exact for the centre, any f).
-    warp = cv2.getRotationMatrix2D((K[0, 2], K[1, 2]), angle, scale)
+    # The object centre projects to where cv2 moved its pixel (exact for the centre, any f); the
+    # original warps with OpenCV's angle -θ.
+    warp = cv2.getRotationMatrix2D((K[0, 2], K[1, 2]), -angle, scale)
     for t, t_new in zip(translations, new_translations):
         before = _project(np.zeros((1, 3)), np.eye(3), t, K)[0]
         after = _project(np.zeros((1, 3)), np.eye(3), t_new, K)[0]
         np.testing.assert_allclose(after, warp @ np.append(before, 1.0), atol=1e-4)
+
+
+def test_positive_angle_turns_the_picture_clockwise_as_displayed():
+    """The original's meaning of the angle, by hand: at 90° a patch 60 px right of the principal
+    point moves 60 px below it (x right, y down), and an object on the optical axis's right moves
+    the same way in 3D (t_x -> t_y)."""
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    image = np.zeros((480, 640, 3), np.uint8)
+    image[238:243, 378:383] = 255  # centred on (380, 240)
+    mask = (image[..., 0] > 0).astype(np.uint8)
+    warped, warped_mask, _, translations = augment_6dof(image, mask, np.eye(3)[None], np.array([[60.0, 0, 500.0]]),
+                                                        K, 90.0, 1.0)  # fmt: skip
+    rows, columns = np.nonzero(warped_mask)
+    assert (columns.mean(), rows.mean()) == pytest.approx((320.0, 300.0), abs=0.5)
+    assert warped[300, 320].min() == 255 and warped[240, 380].max() == 0
+    np.testing.assert_allclose(translations, [[0.0, 60.0, 500.0]], atol=1e-9)
 
 
 def test_mask_values_survive_warp():

@@ -1,4 +1,5 @@
-"""Every export format loads back and matches the Keras model; exported models run inference."""
+"""runtime.export and export.py: every format loads back and matches the Keras model; exported models run
+inference. (The exporters of runtime/export/ share the expensive calibrated φ=0 model of this file.)"""
 import json
 import pathlib
 import shutil
@@ -7,12 +8,21 @@ import cv2
 import numpy as np
 import pytest
 
-import benchmarking
 import export
 import inference
 import model as model_lib
-import outputs
-import runtime
+import runtime.export.saved_model as saved_model_module
+from core import outputs
+from runtime import benchmarking
+from runtime.detections import PARITY_RTOL, ParityError, compare_outputs
+from runtime.export.common import ExportError, is_previous_export
+from runtime.export.dispatch import export as export_model
+from runtime.export.verify import verify
+from runtime.keras_predictors import KerasPredictor, set_score_threshold
+from runtime.loading import load_predictor
+from runtime.prediction import prepare_inputs
+from runtime.predictors import OUTPUT_NAMES
+from runtime.timing import LINEMOD_CAMERA, benchmark_image
 
 INPUT_SIZE = 128
 NUM_CLASSES = 3
@@ -28,13 +38,13 @@ def calibrated(tmp_path_factory):
     training_model, prediction_model = model_lib.build_EfficientPose(
         0, NUM_CLASSES, input_size=INPUT_SIZE, score_threshold=0.0
     )
-    image_rgb = benchmarking.benchmark_image(seed=3)
-    image, camera = inference.prepare_inputs(image_rgb, benchmarking.LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
+    image_rgb = benchmark_image(seed=3)
+    image, camera = prepare_inputs(image_rgb, LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
     controlled = benchmarking.CountControlledModel(training_model, prediction_model, image, camera)
     count, gap = benchmarking.widest_gap_count(controlled.kept_scores, 8)
     threshold = benchmarking.threshold_for_count(controlled.kept_scores, count)
-    runtime.set_score_threshold(prediction_model, threshold)
-    reference = runtime.KerasPredictor(prediction_model).predict(image, camera)
+    set_score_threshold(prediction_model, threshold)
+    reference = KerasPredictor(prediction_model).predict(image, camera)
     assert int((reference["labels"][0] >= 0).sum()) == count
     images = folder / "images"
     images.mkdir()
@@ -49,15 +59,16 @@ def calibrated(tmp_path_factory):
 @pytest.fixture(scope="module")
 def batch_one_saved_model(calibrated):
     """One batch-1 SavedModel that the TFLite, ONNX and OpenVINO converters share."""
-    return export.export_saved_model(calibrated["model"], str(calibrated["folder"] / "batch1_saved_model"), batch_size=1)
+    return saved_model_module.export_saved_model(calibrated["model"], str(calibrated["folder"] / "batch1_saved_model"),
+                                                 batch_size=1)
 
 
 def _check_parity(calibrated, path, backend):
-    outputs = runtime.load_predictor(path, backend=backend).predict(calibrated["image"], calibrated["camera"])
-    report = export.compare_outputs(calibrated["reference"], outputs, score_threshold=calibrated["threshold"])
+    outputs = load_predictor(path, backend=backend).predict(calibrated["image"], calibrated["camera"])
+    report = compare_outputs(calibrated["reference"], outputs, score_threshold=calibrated["threshold"])
     assert report["detections"] == calibrated["count"] >= 1
     for name, error in report["max_relative_error"].items():
-        assert error <= export.PARITY_RTOL, name
+        assert error <= PARITY_RTOL, name
     return outputs
 
 
@@ -87,10 +98,10 @@ def test_saved_model_signature_names_and_parity(calibrated, saved_model_export):
     assert (path / "training_info.json").is_file()  # the metadata travels with the export
     signature = tf.saved_model.load(str(path)).signatures["serving_default"]
     assert set(signature.structured_input_signature[1]) == {"image", "camera_parameters"}
-    assert set(signature.structured_outputs) == set(runtime.OUTPUT_NAMES)
+    assert set(signature.structured_outputs) == set(OUTPUT_NAMES)
     _check_parity(calibrated, str(path), "saved_model")
     # The batch size is free: two copies of the image give two copies of the detections.
-    predictor = runtime.load_predictor(str(path))
+    predictor = load_predictor(str(path))
     pair = predictor.predict(np.repeat(calibrated["image"], 2, axis=0), np.repeat(calibrated["camera"], 2, axis=0))
     # Float32 noise between batch positions is absolute (1.6e-3 mm seen, on translations up to 300 mm):
     # the tolerance is 1e-5 of the largest translation, as the export check measures error.
@@ -102,15 +113,15 @@ def test_saved_model_signature_names_and_parity(calibrated, saved_model_export):
 def onnx_export(calibrated, batch_one_saved_model):
     pytest.importorskip("tf2onnx", reason="tf2onnx not installed (pip install -e '.[deploy]')")
     pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[deploy]')")
-    return export.export(calibrated["model"], "onnx", str(calibrated["folder"] / "model.onnx"),
-                         saved_model=batch_one_saved_model)
+    return export_model(calibrated["model"], "onnx", str(calibrated["folder"] / "model.onnx"),
+                        saved_model=batch_one_saved_model)
 
 
 @pytest.fixture(scope="module")
 def openvino_export(calibrated, batch_one_saved_model):
     pytest.importorskip("openvino", reason="openvino not installed (pip install -e '.[deploy]')")
-    return export.export(calibrated["model"], "openvino", str(calibrated["folder"] / "model.xml"),
-                         saved_model=batch_one_saved_model)
+    return export_model(calibrated["model"], "openvino", str(calibrated["folder"] / "model.xml"),
+                        saved_model=batch_one_saved_model)
 
 
 @pytest.mark.large  # ~60 s: tf2onnx's graph optimisation of the frozen φ=0 graph
@@ -119,7 +130,7 @@ def test_onnx_parity_with_nms_in_the_graph(calibrated, onnx_export):
     path = onnx_export
     graph = onnx.load(path).graph
     assert {node.name for node in graph.input} == {"image", "camera_parameters"}
-    assert {node.name for node in graph.output} == set(runtime.OUTPUT_NAMES)
+    assert {node.name for node in graph.output} == set(OUTPUT_NAMES)
     # The NMS is ONNX's own NonMaxSuppression inside the graph (not a Loop, not left to the caller).
     op_types = {node.op_type for node in graph.node}
     assert "NonMaxSuppression" in op_types
@@ -141,31 +152,31 @@ def test_openvino_parity(calibrated, openvino_export):
     _check_parity(calibrated, path, "openvino")
 
 
-def test_tflite_parity(calibrated, batch_one_saved_model):
-    path = export.export(calibrated["model"], "tflite", str(calibrated["folder"] / "model.tflite"),
-                         saved_model=batch_one_saved_model)
-    _check_parity(calibrated, path, "tflite")
+@pytest.fixture(scope="module")
+def tflite_export(calibrated, batch_one_saved_model):
+    return export_model(calibrated["model"], "tflite", str(calibrated["folder"] / "model.tflite"),
+                        saved_model=batch_one_saved_model)
 
 
-def test_compare_outputs_rejects_differences():
-    rng = np.random.default_rng(0)
-    reference = {
-        "boxes": rng.uniform(0, 100, (1, 5, 4)), "scores": np.array([[0.9, 0.8, 0.7, -1, -1]]),
-        "labels": np.array([[0, 2, 1, -1, -1]]), "rotations": rng.normal(size=(1, 5, 3)),
-        "translations": rng.normal(size=(1, 5, 3)) * 100 + [0, 0, 1000],
-    }  # fmt: skip
-    swapped = {name: value.copy() for name, value in reference.items()}
-    for value in swapped.values():  # swapping two kept detections is still the same set
-        value[0, [0, 1]] = value[0, [1, 0]]
-    assert export.compare_outputs(reference, swapped)["detections"] == 3
-    shifted = {name: value.copy() for name, value in reference.items()}
-    shifted["translations"][0, 1, 2] *= 1.01  # 1 % of the depth: far above 1e-3 of the largest value
-    with pytest.raises(export.ExportError, match="translations"):
-        export.compare_outputs(reference, shifted)
-    fewer = {name: value.copy() for name, value in reference.items()}
-    fewer["labels"][0, 2] = -1
-    with pytest.raises(export.ExportError, match="keeps 3 detections, the export 2"):
-        export.compare_outputs(reference, fewer)
+def test_tflite_parity(calibrated, tflite_export):
+    _check_parity(calibrated, tflite_export, "tflite")
+
+
+def test_verify_loads_the_export_back_and_refuses_a_different_model(calibrated, tflite_export):
+    """export.py's check: the export against its own Keras model passes with every detection compared;
+    against the model with its box regression shifted it fails (the export still has the old boxes)."""
+    image, camera = calibrated["image"][0], calibrated["camera"][0]
+    report = verify(calibrated["model"], tflite_export, "tflite", image=image, camera=camera)
+    assert report["detections"] == calibrated["count"]
+    layer = calibrated["training_model"].get_layer("box_net_predict")  # shared with the prediction model
+    weights = layer.get_weights()
+    layer.set_weights([*weights[:-1], weights[-1] + 0.5])
+    try:
+        with pytest.raises(ExportError, match="parity"):
+            verify(calibrated["model"], tflite_export, "tflite", image=image, camera=camera)
+    finally:
+        layer.set_weights(weights)
+    assert not issubclass(ParityError, ExportError)  # verify turns the check's error into the export's
 
 
 def _inference_matches_keras(calibrated, path, output, extra=()):
@@ -177,7 +188,7 @@ def _inference_matches_keras(calibrated, path, output, extra=()):
     assert sorted(record["labels"]) == sorted(reference["labels"][0][kept].tolist())
     np.testing.assert_allclose(
         np.sort(np.ravel(record["translations"])), np.sort(reference["translations"][0][kept].ravel()),
-        rtol=0, atol=export.PARITY_RTOL * np.abs(reference["translations"][0][kept]).max(),
+        rtol=0, atol=PARITY_RTOL * np.abs(reference["translations"][0][kept]).max(),
     )
 
 
@@ -209,21 +220,22 @@ def test_export_replaces_only_with_overwrite_and_keeps_the_old_export_on_failure
     folder.mkdir()
     (folder / "notes.txt").write_text("precious")
     with pytest.raises(outputs.OutputError, match="users_folder"):
-        export.export(calibrated["model"], "saved_model", str(folder))
+        export_model(calibrated["model"], "saved_model", str(folder))
     assert (folder / "notes.txt").read_text() == "precious"
     # The SavedModel writer itself is tested above; here a copy of its export stands in for it
-    # (export.export's staging and replacing are what is checked).
-    monkeypatch.setattr(export, "export_saved_model", lambda model, path: shutil.copytree(saved_model_export, path))
-    export.export(calibrated["model"], "saved_model", str(folder), overwrite=True)
+    # (the dispatcher's staging and replacing are what is checked).
+    monkeypatch.setattr(saved_model_module, "export_saved_model",
+                        lambda model, path: shutil.copytree(saved_model_export, path))
+    export_model(calibrated["model"], "saved_model", str(folder), overwrite=True)
     assert not (folder / "notes.txt").exists()
-    assert export.is_previous_export(str(folder), "saved_model")
+    assert is_previous_export(str(folder), "saved_model")
     before = sorted(p.name for p in folder.iterdir())
 
     def crash(*args, **kwargs):
         raise RuntimeError("converter crashed midway")
 
-    monkeypatch.setattr(export, "export_saved_model", crash)
+    monkeypatch.setattr(saved_model_module, "export_saved_model", crash)
     with pytest.raises(RuntimeError, match="midway"):
-        export.export(calibrated["model"], "saved_model", str(folder))
+        export_model(calibrated["model"], "saved_model", str(folder))
     assert sorted(p.name for p in folder.iterdir()) == before
     _check_parity(calibrated, str(folder), None)

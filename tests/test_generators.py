@@ -226,6 +226,24 @@ def test_preprocess_image_resizes_longer_side_and_pads():
                                [572.4114, 573.57043, 325.2611, 242.04899, 1000.0, 0.4], rtol=1e-6)
 
 
+def test_box_targets_encode_the_inclusive_mask_box(lmo_sample):
+    """The annotation boxes are exclusive (x2 one past the last pixel); the targets, as the
+    original's, encode the mask's inclusive box [min col, min row, max col, max row] · image_scale."""
+    from core import anchors as anchor_lib
+
+    generator = LinemodGenerator(lmo_sample / "linemod_preprocessed", 8, train=True, input_size=256,
+                                 six_dof_augmentation=False, color_augmentation=False)  # fmt: skip
+    sample = generator.load_sample(0)
+    rows, columns = np.nonzero(generator.load_mask(0))
+    inclusive = np.array([columns.min(), rows.min(), columns.max(), rows.max()], float)
+    np.testing.assert_array_equal(sample["annotations"]["bboxes"][0], inclusive + [0, 0, 1, 1])
+    regression = sample["targets"]["regression"]
+    positive = regression[:, -1] == anchor_lib.STATE_POSITIVE
+    assert positive.sum() > 0
+    decoded = anchor_lib.decode_box_deltas(generator.anchors[positive], regression[positive, :4])
+    np.testing.assert_allclose(decoded, np.broadcast_to(inclusive * sample["image_scale"], decoded.shape), atol=1e-4)
+
+
 def test_phi_chooses_input_size_from_model_table(lmo_sample):
     import model
 

@@ -1,21 +1,21 @@
-"""geometry.py against OpenCV (Rodrigues, projectPoints, warpAffine maths) and hand-computed values."""
+"""core/geometry.py (and its graph twins in losses and layers) against OpenCV (Rodrigues, projectPoints, warpAffine maths) and hand-computed values."""
 import cv2
 import numpy as np
 import pytest
 
-from geometry import (
+from core.geometry import (
     CUBOID_EDGES,
     InvalidRotationError,
     axis_angle_to_matrix,
-    axis_angle_to_matrix_ops,
     check_rotation_matrix,
     cuboid_corners,
     matrix_to_axis_angle,
     project_points,
     recover_translation,
-    recover_translation_ops,
     rotation_z,
 )
+from layers import recover_translation_ops
+from losses import axis_angle_to_matrix_ops
 
 SPECIAL_ANGLES = [0.0, 1e-8, np.pi - 1e-6]
 K_LINEMOD = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-import anchors as anchor_lib
 import layers
-from anchors import anchors_for_shape
+from core import anchors as anchor_lib
+from core.anchors import anchors_for_shape
 from tests.layer_testing import run_layer_test
 
 INPUT_SIZE = (128, 128)
@@ -280,3 +280,41 @@ def test_group_normalization_matches_numpy_and_keras(tmp_path, shape):
 
     for ours, theirs in zip(gradients(layer), gradients(reference)):
         np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=1e-3, atol=1e-4)
+
+
+def test_batch_normalization_updates_moving_variance_unbiased(tmp_path):
+    """Training mode: batch mean and biased variance normalise; the moving variance follows the
+    UNBIASED batch variance (Keras 2's fused batch norm, which the original trained with)."""
+    import keras
+
+    rng = np.random.default_rng(4)
+    shape = (2, 3, 4, 5)  # n = 2 * 3 * 4 = 24 values per channel
+    x = (rng.normal(size=shape) * rng.uniform(0.5, 2.0, 5) + rng.uniform(-3, 3, 5)).astype("float32")
+    kwargs = {"momentum": 0.997, "epsilon": 1e-4}
+    run_layer_test(layers.BatchNormalization, kwargs, x, tmp_path)  # config and safe-mode save / load
+    layer = layers.BatchNormalization(**kwargs)
+    layer.build(shape)
+    gamma, beta = rng.uniform(0.5, 1.5, 5).astype("float32"), rng.normal(size=5).astype("float32")
+    moving_mean, moving_variance = rng.normal(size=5).astype("float32"), rng.uniform(0.5, 2, 5).astype("float32")
+    layer.set_weights([gamma, beta, moving_mean, moving_variance])
+
+    values = x.astype(np.float64).reshape(-1, 5)
+    mean, biased = values.mean(axis=0), values.var(axis=0)
+    expected = (x - mean) / np.sqrt(biased + 1e-4) * gamma + beta
+    np.testing.assert_allclose(np.asarray(layer(x, training=True)), expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(layer.moving_mean.numpy(), 0.997 * moving_mean + 0.003 * mean, rtol=1e-6, atol=1e-7)
+    unbiased = values.var(axis=0, ddof=1)  # = biased * 24 / 23
+    np.testing.assert_allclose(layer.moving_variance.numpy(), 0.997 * moving_variance + 0.003 * unbiased, rtol=1e-6)
+    # Keras 3's own layer uses the biased variance there: the difference this layer exists for.
+    reference = keras.layers.BatchNormalization(**kwargs)
+    reference.build(shape)
+    reference.set_weights([gamma, beta, moving_mean, moving_variance])
+    np.testing.assert_allclose(np.asarray(reference(x, training=True)), expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(reference.moving_variance.numpy(), 0.997 * moving_variance + 0.003 * biased, rtol=1e-6)
+    # Inference mode and frozen layers normalise with the moving statistics and change nothing.
+    frozen = layer.moving_variance.numpy().copy()
+    inference = (x - layer.moving_mean.numpy()) / np.sqrt(frozen + 1e-4) * gamma + beta
+    np.testing.assert_allclose(np.asarray(layer(x, training=False)), inference, rtol=1e-5, atol=1e-5)
+    layer.trainable = False
+    np.testing.assert_allclose(np.asarray(layer(x, training=True)), inference, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(layer.moving_variance.numpy(), frozen)

@@ -23,12 +23,28 @@ def test_focal_matches_numpy():
     y_pred = rng.uniform(0.01, 0.99, (2, 30, 3)).astype("float32")
     value = float(losses.focal(alpha=0.25, gamma=1.5)(y_true, y_pred))
 
-    p = y_pred.astype(np.float64)
+    # The original's formula (Keras 2's binary_crossentropy): clip to [1e-7, 1 - 1e-7], then 1e-7
+    # inside both logarithms.
+    p = np.clip(y_pred.astype(np.float64), 1e-7, 1 - 1e-7)
     alpha = np.where(labels == 1, 0.25, 0.75)
     weight = alpha * np.where(labels == 1, 1 - p, p) ** 1.5
-    bce = -(labels * np.log(p) + (1 - labels) * np.log(1 - p))
+    bce = -(labels * np.log(p + 1e-7) + (1 - labels) * np.log(1 - p + 1e-7))
     expected = (weight * bce)[state != -1].sum() / max(1, positive.sum())
-    assert value == pytest.approx(expected, rel=1e-5)
+    assert value == pytest.approx(expected, rel=1e-6)
+
+
+def test_focal_log_epsilon_on_saturated_scores():
+    """By hand, in float32 as both codes run: a positive scored 0 is clipped to 1e-7 and costs
+    0.25 · (1 − 1e-7)^1.5 · −log(1e-7 + 1e-7) = 0.25 · 15.42; a negative scored 1 is clipped to
+    float32(1 − 1e-7) = 1 − 2^-23 and costs 0.75 · −log(2^-23 + 1e-7) = 0.75 · 15.33. Without the
+    1e-7 inside the logs (Keras 3's binary cross-entropy) they would cost −log(1e-7) = 16.12 and
+    −log(2^-23) = 15.94."""
+    y_true = np.array([[[0.0, 0.0], [1.0, 1.0]]], "float32")  # a negative, then a positive
+    y_pred = np.array([[[1.0], [0.0]]], "float32")
+    value = float(losses.focal()(y_true, y_pred))
+    negative = 0.75 * (1 - 2.0**-23) ** 1.5 * -np.log(2.0**-23 + 1e-7)
+    positive = 0.25 * (1 - 1e-7) ** 1.5 * -np.log(2e-7)
+    assert value == pytest.approx(negative + positive, rel=1e-5)
 
 
 def test_smooth_l1_matches_numpy():

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from core.geometry import InvalidRotationError, axis_angle_to_matrix, rotation_z
 from eval import metrics
-from geometry import InvalidRotationError, axis_angle_to_matrix, rotation_z
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 

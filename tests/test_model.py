@@ -5,7 +5,7 @@ import pytest
 import tensorflow as tf
 
 import model
-from anchors import anchors_for_shape
+from core.anchors import anchors_for_shape
 
 # The original network (its own code, TF 2.21 + tf_keras, freeze_bn, 8 classes): total and
 # non-trainable parameters (issue 4).
@@ -21,8 +21,8 @@ ORIGINAL_COUNTS = {
 # keras.applications EfficientNet normalises in-graph: its Normalization layer holds mean (3),
 # variance (3) and count (1), non-trainable; the original's EfficientNet had no such layer.
 NORMALIZATION_WEIGHTS = 7
-# The BiFPN op_after_combine batch norms the original's freeze_bn left trainable: per BiFPN layer
-# 8 nodes x (gamma + beta) x W.
+# The BiFPN op_after_combine batch norms the original's freeze_bn leaves trainable (and so does
+# ours, for fidelity): per BiFPN layer 8 nodes x (gamma + beta) x W trainable parameters.
 def unfrozen_bifpn_bn(phi):
     parameters = model.PHI_PARAMETERS[phi]
     return parameters.bifpn_depth * 8 * 2 * parameters.bifpn_width
@@ -62,7 +62,9 @@ def test_phi0_parameter_counts_match_original():
         assert training_model.output["classification"].shape[1] == 49_104  # anchors at 512
         assert _counts(prediction_model) == counts[label]
         print(f"phi=0 {label}: total {counts[label][0]:,}, non-trainable {counts[label][1]:,}")
-    assert counts["8 classes"] == (3_947_411 + NORMALIZATION_WEIGHTS, 91_200 + unfrozen_bifpn_bn(0) + NORMALIZATION_WEIGHTS)
+    # The original's own non-trainable count under freeze_bn (91,200) already excludes the
+    # trainable BiFPN node gamma/beta (3,072 at φ=0).
+    assert counts["8 classes"] == (3_947_411 + NORMALIZATION_WEIGHTS, 91_200 + NORMALIZATION_WEIGHTS)
     assert unfrozen_bifpn_bn(0) == 3_072
     assert counts["1 class"][0] == 3_943_316 + NORMALIZATION_WEIGHTS
     assert counts["vanilla 1 class"][0] == 3_875_138 + NORMALIZATION_WEIGHTS
@@ -81,7 +83,7 @@ def test_every_phi_builds_with_original_counts(phi):
         original_total, original_non_trainable = ORIGINAL_COUNTS[phi]
         assert abs(total - original_total) / original_total < 0.01
         assert total == original_total + NORMALIZATION_WEIGHTS
-        assert non_trainable == original_non_trainable + unfrozen_bifpn_bn(phi) + NORMALIZATION_WEIGHTS
+        assert non_trainable == original_non_trainable + NORMALIZATION_WEIGHTS
 
 
 def test_anchor_counts():
@@ -94,14 +96,22 @@ def test_anchor_counts():
     assert prediction_model.output["boxes"].shape == (None, model.efficientpose_layers.MAX_DETECTIONS, 4)
 
 
-def test_freeze_options_freeze_every_batch_norm():
-    training_model, _ = model.build_EfficientPose(0, 2, input_size=TINY, freeze_bn=True, freeze_backbone=True)
+def test_freeze_bn_freezes_what_the_original_freezes():
+    """freeze_bn leaves exactly the BiFPN node batch norms trainable (8 per BiFPN layer: the original's
+    op_after_combine*/bn, which its freeze_bn misses), with their gamma/beta the only trainable BN weights."""
+    phi = 0
+    depth = model.PHI_PARAMETERS[phi].bifpn_depth
+    training_model, _ = model.build_EfficientPose(phi, 2, input_size=TINY, freeze_bn=True, freeze_backbone=True)
     batch_norms = [l for l in training_model.layers if isinstance(l, keras.layers.BatchNormalization)]
-    bifpn_norms = [l for l in batch_norms if l.name.startswith("bifpn") and "_node" in l.name and l.name.endswith("_bn")]
-    assert len(bifpn_norms) >= 3 * 8 and not any(l.trainable for l in batch_norms)
+    trainable = sorted(l.name for l in batch_norms if l.trainable)
+    assert trainable == sorted(f"bifpn{c}_node{n}_bn" for c in range(depth) for n in range(8))
+    assert all(isinstance(training_model.get_layer(name), model.efficientpose_layers.BatchNormalization)
+               for name in trainable)  # fmt: skip
     assert not any(l.trainable for l in training_model.layers if l.name.startswith(("block", "stem", "top")))
     assert any(l.trainable for l in training_model.layers if isinstance(l, keras.layers.GroupNormalization))
-    unfrozen, _ = model.build_EfficientPose(0, 2, input_size=TINY)
+    trainable_bn_weights = sum(int(np.prod(w.shape)) for l in batch_norms for w in l.trainable_weights)
+    assert trainable_bn_weights == unfrozen_bifpn_bn(phi)
+    unfrozen, _ = model.build_EfficientPose(phi, 2, input_size=TINY)
     assert all(l.trainable for l in unfrozen.layers if isinstance(l, keras.layers.BatchNormalization))
 
 
@@ -170,59 +180,3 @@ def test_bad_arguments_raise_clear_errors(tmp_path):
         model.build_EfficientPose(0, 0)
     with pytest.raises(model.WeightsUnavailableError, match="not found"):
         model.build_EfficientPose(0, 1, input_size=TINY, weights=str(tmp_path / "missing.h5"))
-
-
-def _randomise_batch_norms(keras_model, seed=0):
-    rng = np.random.default_rng(seed)
-    for layer in keras_model.layers:
-        if isinstance(layer, keras.layers.BatchNormalization):
-            shape = layer.moving_mean.shape
-            layer.moving_mean.assign(rng.normal(0.0, 0.2, shape))
-            layer.moving_variance.assign(rng.uniform(0.5, 2.0, shape))
-            layer.gamma.assign(rng.uniform(0.5, 1.5, shape))
-            layer.beta.assign(rng.normal(0.0, 0.2, shape))
-
-
-def test_fold_batch_normalization_on_hand_built_pairs():
-    """Conv2D, DepthwiseConv2D (multiplier 2) and SeparableConv2D with a bias fold; a shared
-    convolution (two batch norms) and one with an activation do not."""
-    inputs = keras.Input((9, 9, 3))
-    x = keras.layers.BatchNormalization(name="bn_conv")(keras.layers.Conv2D(4, 3, use_bias=False, name="conv")(inputs))
-    x = keras.layers.DepthwiseConv2D(3, depth_multiplier=2, use_bias=False, padding="same", name="dw")(x)
-    x = keras.layers.BatchNormalization(name="bn_dw")(x)
-    x = keras.layers.SeparableConv2D(5, 3, padding="same", name="sep")(x)
-    x = keras.layers.BatchNormalization(name="bn_sep")(x)
-    shared = keras.layers.Conv2D(5, 1, name="shared")
-    a = keras.layers.BatchNormalization(name="bn_shared_a")(shared(x))
-    b = keras.layers.BatchNormalization(name="bn_shared_b")(shared(x))
-    c = keras.layers.Conv2D(5, 1, activation="relu", name="relu_conv")(a + b)
-    outputs = keras.layers.BatchNormalization(name="bn_relu")(c)
-    toy = keras.Model(inputs, outputs)
-    _randomise_batch_norms(toy)
-    folded = model.fold_batch_normalization(toy)
-    identities = {layer.name for layer in folded.layers if isinstance(layer, keras.layers.Identity)}
-    assert identities == {"bn_conv", "bn_dw", "bn_sep"}
-    assert folded.get_layer("conv").use_bias and not toy.get_layer("conv").use_bias
-    x = np.random.default_rng(1).normal(0, 1, (2, 9, 9, 3)).astype("float32")
-    np.testing.assert_allclose(folded(x), toy(x, training=False), rtol=1e-4, atol=1e-4)
-    # By hand for the first pair: conv output scaled by γ/√(σ²+ε), shifted by β − μ·scale.
-    bn = toy.get_layer("bn_conv")
-    conv_out = np.asarray(toy.get_layer("conv")(x))
-    scale = bn.gamma.numpy() / np.sqrt(bn.moving_variance.numpy() + bn.epsilon)
-    expected = conv_out * scale + bn.beta.numpy() - bn.moving_mean.numpy() * scale
-    np.testing.assert_allclose(folded.get_layer("conv")(x), expected, rtol=1e-4, atol=1e-5)
-
-
-def test_fold_batch_normalization_keeps_efficientpose_outputs(tiny_models):
-    training_model, _ = model.build_EfficientPose(0, num_classes=3, input_size=TINY)
-    _randomise_batch_norms(training_model, seed=2)
-    folded = model.fold_batch_normalization(training_model)
-    num_norms = sum(isinstance(layer, keras.layers.BatchNormalization) for layer in training_model.layers)
-    num_folded = sum(isinstance(layer, keras.layers.Identity) for layer in folded.layers)
-    assert (num_norms, num_folded) == (108, 78)  # all but the 2 × 3 × 5 of the shared class/box convs
-    image = np.random.default_rng(3).uniform(0, 255, (1, TINY, TINY, 3)).astype("float32")
-    reference = training_model([image, CAMERA], training=False)
-    outputs = folded([image, CAMERA], training=False)
-    for name in reference:
-        expected = np.asarray(reference[name])
-        np.testing.assert_allclose(outputs[name], expected, rtol=1e-3, atol=1e-3 * np.abs(expected).max(), err_msg=name)

@@ -12,6 +12,7 @@ from generators.object_models import (
     load_models_info,
     load_ply,
     model_diameter,
+    original_model_points,
     sample_model_points,
     write_ply,
 )
@@ -188,6 +189,32 @@ def test_sample_model_points_repeats_small_models():
     sample = sample_model_points(points, num_points=500)
     assert sample.shape == (500, 3)
     assert {tuple(row) for row in sample} == {tuple(row) for row in points}
+
+
+def test_original_model_points_take_every_step_th_vertex():
+    """Hand-worked: 12,655 vertices (obj_08) -> step 12655 // 500 - 1 = 24, rows 0, 24, ..., 11976."""
+    points = np.arange(12_655 * 3, dtype=float).reshape(-1, 3)
+    chosen = original_model_points(points, 500)
+    np.testing.assert_array_equal(chosen, points[np.arange(500) * 24])
+    # 1,499 vertices: step 1499 // 500 - 1 = 1 (never 0): the first 500, in file order.
+    np.testing.assert_array_equal(original_model_points(points[:1499], 500), points[:500])
+    # Exactly 500: all of them, as they are.
+    np.testing.assert_array_equal(original_model_points(points[:500], 500), points[:500])
+    # Fewer than 500: every vertex kept, cyclically repeated (the original pads with zeros instead).
+    few = original_model_points(points[:7], 500)
+    assert few.shape == (500, 3) and {tuple(row) for row in few} == {tuple(row) for row in points[:7]}
+    with pytest.raises(ValueError, match="num_points"):
+        original_model_points(points, 0)
+
+
+def test_original_model_points_equal_the_original_fixture(lmo_sample):
+    """The 500 points the original's transformation loss got for obj_08 (fixture batch.npz)."""
+    fixture = lmo_sample.parent / "original_training" / "batch.npz"
+    if not fixture.is_file():
+        pytest.skip(f"original training fixture not found at {fixture.parent}")
+    points = load_ply(lmo_sample / "linemod_preprocessed" / "models" / "obj_08.ply")["points"]
+    expected = np.load(fixture)["model_3d_points"][0]
+    np.testing.assert_array_equal(original_model_points(points, 500).astype(np.float32), expected)
 
 
 def test_model_diameter_matches_brute_force():

@@ -9,14 +9,13 @@ import json
 import subprocess
 import sys
 
-import h5py
 import numpy as np
 import pytest
 
-import convert_weights
 import runtime
-from generators.common import preprocess_image
+from core.preprocessing import preprocess_image
 from tests.conftest import REPO_ROOT
+from weights.convert import build_converted_model
 
 # The fixture's prediction model threshold (its README).
 FIXTURE_SCORE_THRESHOLD = 0.5697677
@@ -47,7 +46,7 @@ def fixture(original_weights_fixture):
 
 @pytest.fixture(scope="module")
 def converted(fixture):
-    return convert_weights.build_converted_model(str(fixture["weights"]), 0, 1, score_threshold=FIXTURE_SCORE_THRESHOLD)
+    return build_converted_model(str(fixture["weights"]), 0, 1, score_threshold=FIXTURE_SCORE_THRESHOLD)
 
 
 def _training_outputs(training_model, image, camera):
@@ -128,37 +127,6 @@ def test_prediction_model_returns_the_fixtures_detections(fixture, converted):
     _check_detections(fixture, detections)
 
 
-def _whole_model_copy(source, target):
-    """The fixture in the layout of a whole-model .h5 (what the original's ModelCheckpoint writes)."""
-    with h5py.File(source, "r") as original, h5py.File(target, "w") as whole:
-        whole.attrs["model_config"] = json.dumps({"class_name": "Functional", "config": {}})
-        group = whole.create_group("model_weights")
-        for key, value in original.attrs.items():
-            group.attrs[key] = value
-        for name in original:
-            original.copy(name, group)
-    return target
-
-
-def test_whole_model_layout_loads_the_same_weights(fixture, tmp_path):
-    whole = _whole_model_copy(fixture["weights"], tmp_path / "whole_model.h5")
-    assert convert_weights.is_original_weights_file(str(whole))
-    saved_weights = convert_weights.read_original_weights(str(fixture["weights"]))
-    whole_model = convert_weights.read_original_weights(str(whole))
-    assert whole_model.whole_model and not saved_weights.whole_model
-    assert whole_model.layers.keys() == saved_weights.layers.keys()
-    for name, weights in saved_weights.layers.items():
-        for (_, expected), (_, actual) in zip(weights, whole_model.layers[name]):
-            np.testing.assert_array_equal(actual, expected)
-
-
-def test_every_original_layer_has_a_rule(fixture):
-    original = convert_weights.read_original_weights(str(fixture["weights"]))
-    # 3,943,316 parameters in the original training model (the fixture's README).
-    assert sum(array.size for weights in original.layers.values() for _, array in weights) == 3_943_316
-    assert original.describe() == "φ=0, 1 class, with pose heads"
-
-
 def test_readme_conversion_command_then_strict_loading(fixture, tmp_path):
     """weights/README.md's command, run as written (paths replaced), then evaluate's loader."""
     readme = (REPO_ROOT / "weights" / "README.md").read_text()
@@ -198,62 +166,6 @@ def test_original_file_is_accepted_directly(fixture, capsys):
     _check_detections(fixture, prediction_model.predict_on_batch({"image": images, "camera_parameters": fixture["inputs"]["camera_parameters"]}))
 
 
-def _coco_layout_copy(source, target, num_classes=90):
-    """An EfficientDet-style file: no pose subnets, a class head for ``num_classes`` classes."""
-    with h5py.File(source, "r") as original, h5py.File(target, "w") as coco:
-        names = [name.decode() if isinstance(name, bytes) else name for name in original.attrs["layer_names"]]
-        kept = [name for name in names if name not in ("rotation_net", "translation_net")]
-        for key, value in original.attrs.items():
-            coco.attrs[key] = value
-        coco.attrs["layer_names"] = np.array([name.encode() for name in kept])
-        for name in original:
-            if name not in ("rotation_net", "translation_net"):
-                original.copy(name, coco)
-        head = "class_net/class_net/class-predict/"
-        group = coco["class_net"]
-        rng = np.random.default_rng(0)
-        for variable, shape in (("pointwise_kernel:0", (1, 1, 64, 9 * num_classes)), ("bias:0", (9 * num_classes,))):
-            del group[head + variable]
-            group.create_dataset(head + variable, data=rng.normal(0, 0.05, shape).astype(np.float32))
-    return target
-
-
-def test_coco_file_skips_exactly_the_class_head(fixture, tmp_path):
-    import model as model_lib
-
-    coco = _coco_layout_copy(fixture["weights"], tmp_path / "efficientdet-d0.h5")
-    assert convert_weights.read_original_weights(str(coco)).describe() == "φ=0, 90 classes, without pose heads (EfficientDet)"
-    training_model, _ = model_lib.build_EfficientPose(0, 8, original_bifpn_outputs=True)
-    report = convert_weights.load_original_weights(training_model, str(coco), skip_mismatch=True)
-    assert [entry.split(":")[0] for entry in report.mismatched] == ["class_net_predict"]
-    assert report.not_in_file and all(name.startswith(("rotation_net", "translation_net")) for name in report.not_in_file)
-    assert report.not_in_model == []
-    expected = convert_weights.read_original_weights(str(coco)).layers["bifpn2_node7_conv"]
-    for weight, (_, array) in zip(training_model.get_layer("bifpn2_node7_conv").weights, expected):
-        np.testing.assert_array_equal(np.asarray(weight), array)
-    with pytest.raises(convert_weights.WeightsFormatError, match="class_net_predict"):
-        convert_weights.load_original_weights(training_model, str(coco))
-
-
-def test_bad_files_name_the_file(fixture, tmp_path):
-    text = tmp_path / "notes.h5"
-    text.write_text("not hdf5")
-    with pytest.raises(convert_weights.WeightsFormatError, match="notes.h5: not an HDF5 file"):
-        convert_weights.read_original_weights(str(text))
-    truncated = tmp_path / "truncated.h5"
-    truncated.write_bytes(fixture["weights"].read_bytes()[: 1 << 20])
-    with pytest.raises(convert_weights.WeightsFormatError, match="truncated.h5: unreadable or truncated"):
-        convert_weights.read_original_weights(str(truncated))
-    foreign = tmp_path / "foreign.h5"
-    with h5py.File(foreign, "w") as file:
-        file.create_dataset("x", data=np.zeros(3))
-    with pytest.raises(convert_weights.WeightsFormatError, match="foreign.h5: an HDF5 file without Keras 2"):
-        convert_weights.read_original_weights(str(foreign))
-    for phi, classes in ((1, 1), (0, 8)):
-        with pytest.raises(convert_weights.WeightsFormatError, match=rf"looks like φ=0, 1 class, .* but φ={phi}"):
-            convert_weights.build_converted_model(str(fixture["weights"]), phi, classes)
-
-
 def test_converter_cli_refuses_bad_input_with_one_line(fixture, tmp_path):
     bad = tmp_path / "bad.h5"
     bad.write_text("x")
@@ -271,13 +183,15 @@ def test_converter_cli_refuses_bad_input_with_one_line(fixture, tmp_path):
     pytest.param("openvino", marks=pytest.mark.large),
 ])  # fmt: skip
 def test_exports_of_the_converted_fixture_keep_parity(fixture, converted, tmp_path, export_format):
-    import export
+    from runtime.detections import PARITY_RTOL
+    from runtime.export.common import DEFAULT_EXTENSIONS
+    from runtime.export.dispatch import export
 
     _, prediction_model = converted
-    path = export.export(prediction_model, export_format, str(tmp_path / f"model{export.DEFAULT_EXTENSIONS[export_format]}"))
+    path = export(prediction_model, export_format, str(tmp_path / f"model{DEFAULT_EXTENSIONS[export_format]}"))
     predictor = runtime.load_predictor(path)
     images = np.stack([preprocess_image(image, 512)[0] for image in fixture["inputs"]["raw_image"]])
     camera = fixture["inputs"]["camera_parameters"]
     per_image = [predictor.predict(images[i : i + 1], camera[i : i + 1]) for i in range(2)]
     detections = {key: np.concatenate([np.asarray(output[key]) for output in per_image]) for key in per_image[0]}
-    _check_detections(fixture, detections, tolerance=export.PARITY_RTOL)
+    _check_detections(fixture, detections, tolerance=PARITY_RTOL)

@@ -5,7 +5,7 @@ import pathlib
 import pytest
 
 import export
-import outputs
+from core import outputs
 
 
 def _unrelated_folder(tmp_path):

@@ -1,12 +1,18 @@
-"""export.py --precision: which format takes which precision, int8 calibration through the training
-preprocessing, the low-precision parity check, and an int8 OpenVINO export that keeps Keras' detections."""
+"""runtime.export.quantize and export.py --precision: int8 calibration through the training
+preprocessing, the float scopes, NNCF's plain and accuracy-aware quantisation, and an int8 OpenVINO
+export that keeps Keras' detections. (Which format takes which precision: test_runtime_export_common.py;
+the low-precision parity check: test_runtime_detections.py.)"""
 import numpy as np
 import pytest
 
 import export
-import quantization
-import runtime
 import synthesize
+from runtime.detections import detection_drift
+from runtime.export import quantize
+from runtime.export.common import QuantizationError
+from runtime.keras_predictors import KerasPredictor, set_score_threshold
+from runtime.loading import load_predictor
+from runtime.predictors import OpenVinoPredictor
 
 INPUT_SIZE = 128
 NUM_CLASSES = 2
@@ -19,16 +25,6 @@ def dataset(tmp_path_factory):
     synthesize.synthesize(root, layout="occlusion", num_objects=NUM_CLASSES, num_images=6, seed=3, train_fraction=0.5,
                           width=320, height=240)  # fmt: skip
     return root
-
-
-@pytest.mark.parametrize("export_format", ["saved_model", "tflite", "onnx"])
-@pytest.mark.parametrize("precision", ["bf16", "int8"])
-def test_only_openvino_takes_bf16_and_int8(export_format, precision):
-    with pytest.raises(quantization.QuantizationError, match=f"--format {export_format} exports f32 only"):
-        quantization.check_precision(export_format, precision)
-    for supported in quantization.PRECISIONS:
-        quantization.check_precision("openvino", supported)
-    assert quantization.INT8_FORMATS == ("openvino",)
 
 
 @pytest.mark.parametrize(("arguments", "message"), [
@@ -51,22 +47,11 @@ def test_export_cli_refuses_precision_mistakes_before_loading_the_model(tmp_path
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("export_format", ["openvino", "onnx", "tflite"])
-def test_output_without_the_format_extension_is_a_folder(tmp_path, export_format):
-    """``--output DIR`` for a DIR that does not exist yet: OpenVINO would refuse an .xml path without .xml."""
-    extension = export.DEFAULT_EXTENSIONS[export_format]
-    weights = str(tmp_path / "phi_0_best.weights.h5")
-    target = tmp_path / "exports" / "int8"
-    assert export.resolve_output(str(target), export_format, weights) == str(target / f"phi_0_best{extension}")
-    named = str(tmp_path / f"model{extension}")
-    assert export.resolve_output(named, export_format, weights) == named
-
-
 def test_calibration_images_spread_over_the_split():
-    assert quantization.calibration_indices(10, 3) == [0, 4, 9]
-    assert quantization.calibration_indices(4, 300) == [0, 1, 2, 3]
-    with pytest.raises(quantization.QuantizationError, match="no images"):
-        quantization.calibration_indices(0, 3)
+    assert quantize.calibration_indices(10, 3) == [0, 4, 9]
+    assert quantize.calibration_indices(4, 300) == [0, 1, 2, 3]
+    with pytest.raises(QuantizationError, match="no images"):
+        quantize.calibration_indices(0, 3)
 
 
 def test_calibration_inputs_are_the_training_preprocessing(dataset):
@@ -75,8 +60,8 @@ def test_calibration_inputs_are_the_training_preprocessing(dataset):
 
     reader = OcclusionGenerator(dataset, train=True, input_size=INPUT_SIZE, six_dof_augmentation=False,
                                 color_augmentation=False, shuffle=False)  # fmt: skip
-    inputs = quantization.calibration_inputs(reader, 2)
-    indices = quantization.calibration_indices(reader.size(), 2)
+    inputs = quantize.calibration_inputs(reader, 2)
+    indices = quantize.calibration_indices(reader.size(), 2)
     assert len(inputs) == 2
     for calibration, index in zip(inputs, indices):
         sample = reader.load_sample(index)
@@ -84,33 +69,8 @@ def test_calibration_inputs_are_the_training_preprocessing(dataset):
         np.testing.assert_allclose(calibration["camera_parameters"][0], sample["camera_parameters"], rtol=1e-6)
 
 
-def _outputs(boxes, scores, labels, translations):
-    count = len(labels)
-    return {"boxes": np.asarray(boxes, np.float32)[None], "scores": np.asarray(scores, np.float32)[None],
-            "labels": np.asarray(labels, np.int32)[None], "rotations": np.zeros((1, count, 3), np.float32),
-            "translations": np.asarray(translations, np.float32)[None]}  # fmt: skip
-
-
-def test_detection_drift_reports_the_drift_and_refuses_lost_detections():
-    reference = _outputs([[10, 10, 50, 50], [60, 60, 90, 90], [0, 0, 1, 1]], [0.9, 0.52, -1], [0, 1, -1],
-                         [[0, 0, 500], [10, 10, 700], [0, 0, 0]])  # fmt: skip
-    # Depth drifts by 7 of 700; the 0.52 detection (within the margin above 0.5) falls below the threshold.
-    candidate = _outputs([[11, 10, 50, 51], [60, 60, 90, 90], [0, 0, 1, 1]], [0.88, 0.49, -1], [0, 1, -1],
-                         [[0, 0, 507], [10, 10, 700], [0, 0, 0]])  # fmt: skip
-    report = quantization.detection_drift(reference, candidate, score_threshold=0.5)
-    assert report["detections"] == 1
-    assert report["max_absolute_error"]["translations"] == pytest.approx(7.0)
-    assert report["max_relative_error"]["translations"] == pytest.approx(7.0 / 500.0)
-    lost = _outputs([[10, 10, 50, 50]], [0.4], [0], [[0, 0, 500]])
-    with pytest.raises(quantization.QuantizationError, match="no match in the export"):
-        quantization.detection_drift(reference, lost, score_threshold=0.5)
-    relabelled = _outputs([[10, 10, 50, 50]], [0.9], [1], [[0, 0, 500]])
-    with pytest.raises(quantization.QuantizationError, match="no match"):
-        quantization.detection_drift(reference, relabelled, score_threshold=0.5)
-
-
 # --------------------------------------------------------------------------- a small IR with the
-# structure quantization.py looks for: four heads whose raw outputs meet in named Concat nodes.
+# structure runtime/export/quantize.py looks for: four heads whose raw outputs meet in named Concat nodes.
 
 HEAD_CHANNELS = {"class_net_logits": NUM_CLASSES, "regression": 4, "rotation_raw": 3, "translation_raw": 3}
 SMALL_SIZE, SMALL_LEVELS, FEATURES = 32, (8, 4), 16
@@ -184,30 +144,30 @@ def _quantized_inputs(openvino_model):
 
 def test_float_scopes_find_the_heads_and_the_decoding():
     model = _small_model()
-    heads = set(quantization.float_node_names(model, ["pose_heads"]))
+    heads = set(quantize.float_node_names(model, ["pose_heads"]))
     expected_heads = {f"Convolution_{head}_head_{index}" for head in ("rotation_raw", "translation_raw")
                       for index in range(len(SMALL_LEVELS))}  # fmt: skip
     convolutions = {name for name in heads if name.startswith("Convolution")}
     assert convolutions == expected_heads  # the head convolutions, not the hidden ones before them
-    subnets = set(quantization.float_node_names(model, ["pose_subnets"]))
+    subnets = set(quantize.float_node_names(model, ["pose_subnets"]))
     assert {f"Convolution_rotation_raw_{index}" for index in range(len(SMALL_LEVELS))} <= subnets
     assert not any(name.startswith(("Convolution_l", "Convolution_1", "Convolution_class", "Convolution_regression"))
                    for name in subnets)  # fmt: skip
-    decoding = set(quantization.float_node_names(model, ["decoding"]))
+    decoding = set(quantize.float_node_names(model, ["decoding"]))
     assert not any(name.startswith("Convolution") for name in decoding)
     assert {"efficientpose_prediction/rotation_raw/concat"} <= decoding
-    with pytest.raises(quantization.QuantizationError, match="unknown float scope"):
-        quantization.float_node_names(model, ["backbone"])
+    with pytest.raises(QuantizationError, match="unknown float scope"):
+        quantize.float_node_names(model, ["backbone"])
 
 
 def test_int8_keeps_the_float_scopes_out_and_stays_close_to_f32(tmp_path):
-    """The quantised IR runs through runtime.load_predictor; against the f32 IR on images it was not
+    """The quantised IR runs through load_predictor; against the f32 IR on images it was not
     calibrated on, its outputs stay close; the pose heads have no FakeQuantize unless asked."""
     import openvino
 
     calibration = _small_inputs(8)
-    plain = quantization.quantize_openvino(_small_model(), calibration, scopes=())
-    kept = quantization.quantize_openvino(_small_model(), calibration, scopes=("decoding", "pose_heads"))
+    plain = quantize.quantize_openvino(_small_model(), calibration, scopes=())
+    kept = quantize.quantize_openvino(_small_model(), calibration, scopes=("decoding", "pose_heads"))
     head = "Convolution_rotation_raw_head_0"
     assert head in _quantized_inputs(plain)
     assert head not in _quantized_inputs(kept)
@@ -216,8 +176,8 @@ def test_int8_keeps_the_float_scopes_out_and_stays_close_to_f32(tmp_path):
     for name, model in (("f32", _small_model()), ("int8", kept)):
         paths[name] = str(tmp_path / f"{name}.xml")
         openvino.save_model(model, paths[name], compress_to_fp16=False)
-    reference = runtime.load_predictor(paths["f32"], threads=1)
-    quantized = runtime.load_predictor(paths["int8"], threads=1)
+    reference = load_predictor(paths["f32"], threads=1)
+    quantized = load_predictor(paths["int8"], threads=1)
     for inputs in _small_inputs(3, seed=7):
         expected = reference.predict(inputs["image"], inputs["camera_parameters"])
         actual = quantized.predict(inputs["image"], inputs["camera_parameters"])
@@ -234,22 +194,22 @@ def test_accuracy_aware_int8_returns_quantisers_to_float_until_the_metric_holds(
     import openvino
 
     core = openvino.Core()
-    f32 = runtime.OpenVinoPredictor.from_compiled(core.compile_model(_small_model(), "CPU"), "f32")
+    f32 = OpenVinoPredictor.from_compiled(core.compile_model(_small_model(), "CPU"), "f32")
     items = [{"index": index, "inputs": inputs} for index, inputs in enumerate(_small_inputs(4, seed=5))]
     expected = [f32.predict(item["inputs"]["image"], item["inputs"]["camera_parameters"])["translations"] for item in items]
     calls = []
 
     def validate(compiled_model, validation):
-        predictor = runtime.OpenVinoPredictor.from_compiled(compiled_model, "candidate")
+        predictor = OpenVinoPredictor.from_compiled(compiled_model, "candidate")
         errors = [np.abs(predictor.predict(item["inputs"]["image"], item["inputs"]["camera_parameters"])["translations"]
                          - expected[item["index"]]).mean() / np.abs(expected[item["index"]]).mean()
                   for item in validation]  # fmt: skip
         calls.append(float(np.mean(errors)))
         return 1.0 - calls[-1], None
 
-    plain = quantization.quantize_openvino(_small_model(), _small_inputs(8), scopes=())
+    plain = quantize.quantize_openvino(_small_model(), _small_inputs(8), scopes=())
     max_drop = 0.002
-    restored = quantization.quantize_openvino_accuracy_aware(_small_model(), _small_inputs(8), items, validate,
+    restored = quantize.quantize_openvino_accuracy_aware(_small_model(), _small_inputs(8), items, validate,
                                                              max_drop=max_drop, scopes=())  # fmt: skip
     assert calls[0] == pytest.approx(0.0, abs=1e-6)  # NNCF scores the f32 model first
     assert max(calls) > max_drop  # the plain int8 model breaks the bound ...
@@ -258,23 +218,9 @@ def test_accuracy_aware_int8_returns_quantisers_to_float_until_the_metric_holds(
     assert 0 < len(_quantized_inputs(restored)) < len(_quantized_inputs(plain))
 
 
-def test_bf16_is_recorded_in_the_ir_and_used_unless_told_otherwise(tmp_path):
-    import openvino
-
-    model = _small_model()
-    quantization.set_inference_precision(model, "bf16")
-    path = str(tmp_path / "bf16.xml")
-    openvino.save_model(model, path, compress_to_fp16=False)
-    assert runtime.recorded_openvino_precision(openvino.Core().read_model(path)) == "bf16"
-    assert runtime.recorded_openvino_precision(_small_model()) == "f32"
-    predictor = runtime.load_predictor(path, threads=1)
-    # CPUs without bf16 arithmetic run f32 whatever the hint; either way the hint reached the plugin.
-    assert str(predictor._compiled.get_property("INFERENCE_PRECISION_HINT")).lower() in ("bf16", "f32", "<type: 'float32'>")
-
-
 # --------------------------------------------------------------------------- φ=0 through export.py
 
-TOY_SCORE_GAP = 0.1  # twice quantization.LOW_PRECISION_SCORE_MARGIN: int8 score drift cannot cross it
+TOY_SCORE_GAP = 0.1  # twice runtime.detections.LOW_PRECISION_SCORE_MARGIN: int8 score drift cannot cross it
 
 
 def _toy_model(folder):
@@ -315,9 +261,9 @@ def test_int8_export_cli_keeps_the_detections_of_a_toy_model(dataset, tmp_path):
 
     prediction_model, weights = _toy_model(tmp_path)
     reader = OcclusionGenerator(dataset, train=True, input_size=INPUT_SIZE)
-    check = quantization.calibration_inputs(reader, 3)[0]  # export.py's check image: the first calibration image
-    runtime.set_score_threshold(prediction_model, 0.0)
-    keras = runtime.KerasPredictor(prediction_model).predict(check["image"], check["camera_parameters"])
+    check = quantize.calibration_inputs(reader, 3)[0]  # export.py's check image: the first calibration image
+    set_score_threshold(prediction_model, 0.0)
+    keras = KerasPredictor(prediction_model).predict(check["image"], check["camera_parameters"])
     threshold = _threshold_in_a_wide_gap(keras["scores"][0])
     assert threshold is not None, "the toy model has no clear detections on the check image"
     output = tmp_path / "exports" / "int8"  # a folder that does not exist yet, without .xml
@@ -330,9 +276,9 @@ def test_int8_export_cli_keeps_the_detections_of_a_toy_model(dataset, tmp_path):
     import openvino
 
     assert any(op.get_type_name() == "FakeQuantize" for op in openvino.Core().read_model(str(path)).get_ops())
-    runtime.set_score_threshold(prediction_model, threshold)
-    reference = runtime.KerasPredictor(prediction_model).predict(check["image"], check["camera_parameters"])
-    exported = runtime.load_predictor(str(path), threads=2).predict(check["image"], check["camera_parameters"])
-    report = quantization.detection_drift(reference, exported, score_threshold=threshold)
+    set_score_threshold(prediction_model, threshold)
+    reference = KerasPredictor(prediction_model).predict(check["image"], check["camera_parameters"])
+    exported = load_predictor(str(path), threads=2).predict(check["image"], check["camera_parameters"])
+    report = detection_drift(reference, exported, score_threshold=threshold)
     assert report["detections"] >= 1
     assert report["max_relative_error"]["boxes"] < 0.05

@@ -3,11 +3,11 @@ import json
 
 import pytest
 
-import recipes
-import run_config
 import runtime
 import train
-from run_config import RunConfig, RunConfigError
+from core import run_config
+from core.run_config import RunConfig, RunConfigError
+from training import recipes
 
 # What train.py wrote before the version key (a real file of that format, from make demo).
 VERSION_1_FILE = {

@@ -12,8 +12,8 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
 
+from core.geometry import axis_angle_to_matrix
 from eval.metrics import adds
-from geometry import axis_angle_to_matrix
 
 TARGET_MS = 5.0
 

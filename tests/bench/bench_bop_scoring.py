@@ -24,7 +24,8 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
 
 import synthesize
-from eval import bop_results
+from eval.bop import results_io, scoring
+from eval.bop.split import BopSplit
 
 TARGET_S = 60.0
 # Estimate noise: a few degrees and millimetres, so that the recalls sit between 0 and 1.
@@ -53,7 +54,7 @@ def _dataset(args):
 
 
 def _noisy_estimates(split, targets, rng):
-    estimates = bop_results.ground_truth_estimates(split, targets, time=0.05)
+    estimates = results_io.ground_truth_estimates(split, targets, time=0.05)
     for estimate in estimates:
         turn = Rotation.from_rotvec(np.radians(ROTATION_NOISE_DEG) * rng.normal(size=3) / np.sqrt(3)).as_matrix()
         estimate.rotation = turn @ estimate.rotation
@@ -65,14 +66,14 @@ def _noisy_estimates(split, targets, rng):
 def main(argv=None):
     args = parse_args(argv)
     root = _dataset(args)
-    split = bop_results.BopSplit(root, "test")
+    split = BopSplit(root, "test")
     targets = split.targets()
     csv = root / "bench_estimates.csv"
-    bop_results.write_results(csv, _noisy_estimates(split, targets, np.random.default_rng(args.seed)))
+    results_io.write_results(csv, _noisy_estimates(split, targets, np.random.default_rng(args.seed)))
     vertices = [len(split.model(obj_id)["points"]) for obj_id in sorted(split.models_info)]
     start = time.perf_counter()
-    estimates = bop_results.read_results(csv, split)
-    scores = bop_results.score_results(split, estimates, targets)
+    estimates = results_io.read_results(csv, split)
+    scores = scoring.score_results(split, estimates, targets)
     seconds = time.perf_counter() - start
     print(
         f"BOP19 scoring of {scores['num_estimates']} estimates ({scores['num_targets']} targets) on "

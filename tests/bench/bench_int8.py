@@ -1,11 +1,11 @@
 """Accuracy and speed of every precision of a trained model: Keras, OpenVINO f32, bf16, int8 (issue 15).
 
 Exports the model once per precision (int8 in several float-scope variants, each
-``quantization.quantize_openvino`` on the training split's images), evaluates every export on the
+``runtime.export.quantize.quantize_openvino`` on the training split's images), evaluates every export on the
 test split with the evaluator that ``evaluate.py`` runs (ADD(-S) per object and averaged, mean
 translation and rotation errors), and times them in one interleaved run (batch 1, ``--threads``,
 NMS included, the median of ``--runs``). Writes ``results.json`` and ``results.md`` to
-``--output``, plus OpenVINO's per-node profile (``quantization.profile_openvino``) of f32 and
+``--output``, plus OpenVINO's per-node profile (``runtime.export.quantize.profile_openvino``) of f32 and
 every int8 variant with ``--profile``. Exports are kept in ``--output``/exports and reused.
 
 Run on a quiet machine (on the shared CI box: ``flock /tmp/heavy.lock``):
@@ -26,7 +26,7 @@ sys.path.insert(0, str(REPO_ROOT))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 # int8 variants: (float scopes, extra nncf.quantize options); "shipped" adds export.py's own
-# (quantization.DEFAULT_FLOAT_SCOPES). Options are spelled as strings so that they print in the JSON.
+# (runtime.export.quantize.DEFAULT_FLOAT_SCOPES). Options are spelled as strings so that they print in the JSON.
 VARIANTS = {
     "int8-plain": ((), {}),
     "int8-decoding-f32": (("decoding",), {}),
@@ -77,7 +77,7 @@ def _parse_args(argv):
     parser.add_argument("--runs", type=int, default=30, help="timed runs per model, interleaved (default: 30)")
     parser.add_argument("--variants", type=_variant_list, default=None,
                         help=f"comma-separated int8 variants to measure, of {', '.join(sorted(VARIANTS))} and 'shipped' "
-                             "(quantization.DEFAULT_FLOAT_SCOPES); default: all")
+                             "(runtime.export.quantize.DEFAULT_FLOAT_SCOPES); default: all")
     parser.add_argument("--no-keras", action="store_true", help="leave the Keras row out (its evaluation is the slowest)")
     parser.add_argument("--profile", action="store_true", help="write OpenVINO's per-node profile of f32 and each int8")
     parser.add_argument("--rebuild", action="store_true", help="export again even when --output/exports has the file")
@@ -89,8 +89,10 @@ def _exports(args, prediction_model, folder, variants, calibration):
     """{row name: .xml}, exporting what ``folder`` lacks."""
     import openvino
 
-    import export
-    import quantization
+    import runtime.metadata as metadata
+    from runtime.export import quantize as quantization
+    from runtime.export.dispatch import export
+    from runtime.export.saved_model import export_saved_model
 
     folder.mkdir(parents=True, exist_ok=True)
     saved_model = folder / "saved_model_batch1"
@@ -98,13 +100,13 @@ def _exports(args, prediction_model, folder, variants, calibration):
     paths.update({f"OpenVINO {name}": folder / f"{name}.xml" for name in variants})
     if args.rebuild or not paths["OpenVINO f32"].is_file():
         if not saved_model.is_dir():
-            export.export_saved_model(prediction_model, str(saved_model), batch_size=1)
-        export.export(prediction_model, "openvino", str(paths["OpenVINO f32"]), saved_model=str(saved_model),
-                      overwrite=True)  # fmt: skip
+            export_saved_model(prediction_model, str(saved_model), batch_size=1)
+        export(prediction_model, "openvino", str(paths["OpenVINO f32"]), saved_model=str(saved_model),
+               overwrite=True)  # fmt: skip
     if args.rebuild or not paths["OpenVINO bf16"].is_file():
         # What export.py --precision bf16 writes: the f32 IR with bf16 recorded in its rt_info.
         model = openvino.Core().read_model(str(paths["OpenVINO f32"]))
-        quantization.set_inference_precision(model, "bf16")
+        metadata.set_inference_precision(model, "bf16")
         openvino.save_model(model, str(paths["OpenVINO bf16"]), compress_to_fp16=False)
     for name, (patterns, options) in variants.items():
         path = paths[f"OpenVINO {name}"]
@@ -121,7 +123,7 @@ def _exports(args, prediction_model, folder, variants, calibration):
 
 
 def _accuracy_aware(args, model, calibration, patterns, input_size):
-    import quantization
+    from runtime.export import quantize as quantization
 
     control = quantization.accuracy_control_from_arguments(args, input_size)
     return quantization.quantize_openvino_accuracy_aware(model, calibration, scopes=patterns,
@@ -222,8 +224,8 @@ def main(argv=None):
 
     runtime.configure_tensorflow_threads(args.threads)
     import generators
-    import quantization
     from eval import evaluator
+    from runtime.export import quantize as quantization
 
     output = pathlib.Path(args.output)
     prediction_model = runtime.load_keras_model(args.weights)

@@ -19,6 +19,8 @@ import subprocess
 import sys
 import time
 
+from runtime.folding import fold_batch_normalization
+
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO_ROOT))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -79,7 +81,7 @@ def measure_inference(phi, batch_size, repeats, warmup):
         size = prediction_model.inputs[0].shape[1]
         heads = "pose" if pose_heads else "vanilla"
         predictors[f"{heads}_raw"] = _compiled_predictor(prediction_model, size)
-        predictors[f"{heads}_folded"] = _compiled_predictor(model.fold_batch_normalization(prediction_model), size)
+        predictors[f"{heads}_folded"] = _compiled_predictor(fold_batch_normalization(prediction_model), size)
     image, camera = _inputs(batch_size, size)
 
     def call(predict):

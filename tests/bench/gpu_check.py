@@ -155,8 +155,8 @@ def xla_loss_check(input_size):
     import tensorflow as tf
     from bench_network import NUM_CLASSES, _targets
 
-    import anchors
     import losses
+    from core import anchors
 
     # _targets reads only the anchor count off the model: the anchors of the input say it without a build.
     num_anchors = len(anchors.anchors_for_shape((input_size, input_size))[0])

@@ -1,0 +1,108 @@
+"""runtime.loading, the one path from a file to a model: which backend reads which file, the settings it
+takes from training_info.json, the errors that name the file, and the metadata an export gets."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from runtime.loading import (
+    backend_for_path,
+    copy_training_info,
+    export_training_info,
+    load_keras_model,
+    load_predictor,
+)
+from runtime.metadata import record_onnx_threshold
+from runtime.predictors import ModelLoadError
+from tests.conftest import ORIGINAL_WEIGHTS
+from tests.runtime_models import constant_image, tiny_onnx
+
+CAMERA = np.zeros((1, 6), np.float32)
+
+
+def _info(folder, **changes):
+    data = {"phi": 0, "input_size": 128, "num_classes": 1, "score_threshold": 0.5, **changes}
+    (folder / "training_info.json").write_text(json.dumps(data))
+
+
+@pytest.mark.parametrize(("name", "backend"), [
+    ("m.keras", "keras"), ("m.weights.h5", "keras"), ("ORIGINAL.H5", "keras"), ("m.onnx", "onnx"),
+    ("m.xml", "openvino"), ("m.tflite", "tflite"),
+])  # fmt: skip
+def test_backend_follows_the_extension(tmp_path, name, backend):
+    (tmp_path / name).write_bytes(b"")
+    assert backend_for_path(tmp_path / name) == backend
+
+
+def test_backend_refusals_name_the_file(tmp_path):
+    (tmp_path / "saved").mkdir()
+    (tmp_path / "saved" / "saved_model.pb").write_bytes(b"")
+    assert backend_for_path(tmp_path / "saved") == "saved_model"
+    with pytest.raises(ModelLoadError, match="a directory but not a SavedModel"):
+        backend_for_path(tmp_path)
+    (tmp_path / "m.pt").write_bytes(b"")
+    with pytest.raises(ModelLoadError, match=r"m.pt: unknown model format"):
+        backend_for_path(tmp_path / "m.pt")
+    with pytest.raises(FileNotFoundError, match="model not found"):
+        backend_for_path(tmp_path / "absent.onnx")
+
+
+def test_keras_files_that_cannot_be_read_are_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match="weights not found"):
+        load_keras_model(tmp_path / "absent.keras")
+    (tmp_path / "cut.keras").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ModelLoadError, match="cut.keras: not a Keras archive"):
+        load_keras_model(tmp_path / "cut.keras")
+    (tmp_path / "m.weights.h5").write_bytes(b"")
+    with pytest.raises(ModelLoadError, match=r"m.weights.h5: a weights file needs --phi and --num-classes"):
+        load_keras_model(tmp_path / "m.weights.h5")
+    _info(tmp_path)
+    with pytest.raises(ModelLoadError, match="says num_classes = 1, but 4 was asked for"):
+        load_keras_model(tmp_path / "m.weights.h5", num_classes=4)
+
+
+def test_an_exports_threshold_comes_from_the_run_and_never_goes_below_its_own(tmp_path):
+    """The tiny model scores every image with its mean, so a constant image is a detection of that score."""
+    pytest.importorskip("onnxruntime")
+    path = str(tiny_onnx(tmp_path / "model.onnx"))
+    record_onnx_threshold(path, 0.3)
+    assert load_predictor(path).effective_score_threshold == 0.3  # no training_info.json: the graph's
+    _info(tmp_path, score_threshold=0.6)
+    predictor = load_predictor(path)
+    assert predictor.effective_score_threshold == 0.6  # the run's, as its Keras weights use it
+    assert predictor.predict(constant_image(0.5), CAMERA)["labels"].tolist() == [[-1]]
+    assert predictor.predict(constant_image(0.7), CAMERA)["labels"].tolist() == [[0]]
+    assert load_predictor(path, score_threshold=0.4).predict(constant_image(0.5), CAMERA)["labels"].tolist() == [[0]]
+    with pytest.raises(ModelLoadError, match="score threshold 0.1 is below the export's own NMS score threshold 0.3"):
+        load_predictor(path, score_threshold=0.1)
+    _info(tmp_path, score_threshold=0.2)
+    assert load_predictor(path).effective_score_threshold == 0.3  # a run below the export's: the export's
+
+
+def test_export_training_info_copies_the_runs_with_the_exports_changes(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "m.weights.h5").write_bytes(b"")
+    _info(tmp_path / "run", score_threshold=0.4)
+    written = export_training_info(tmp_path / "run" / "m.weights.h5", tmp_path / "m.onnx", 128, precision="f32",
+                                   score_threshold=0.45)  # fmt: skip
+    data = json.loads((tmp_path / "training_info.json").read_text())
+    assert written == str(tmp_path / "training_info.json")
+    assert (data["phi"], data["num_classes"], data["score_threshold"], data["precision"]) == (0, 1, 0.45, "f32")
+    assert export_training_info(tmp_path / "run" / "m.weights.h5", tmp_path / "m.onnx", 128) is None  # never replaced
+    (tmp_path / "bare").mkdir()
+    (tmp_path / "bare" / "m.weights.h5").write_bytes(b"")
+    assert copy_training_info(tmp_path / "bare" / "m.weights.h5", tmp_path / "bare" / "m.onnx") is None  # none to copy
+
+
+def test_export_training_info_of_the_originals_file_is_the_converted_one(tmp_path):
+    original = ORIGINAL_WEIGHTS / "original_phi0_1class.h5"
+    if not original.is_file():
+        pytest.skip(f"original weights fixture not found at {ORIGINAL_WEIGHTS}")
+    (tmp_path / "saved_model").mkdir()
+    written = export_training_info(str(original), str(tmp_path / "saved_model"), 512, score_threshold=0.01)
+    data = json.loads((tmp_path / "saved_model" / "training_info.json").read_text())
+    assert written.endswith("training_info.json")
+    assert (data["phi"], data["num_classes"], data["input_size"]) == (0, 1, 512)
+    assert data["original_bifpn_outputs"] is True and data["converted_from"] == os.path.abspath(original)
+    assert data["score_threshold"] == 0.01

@@ -1,0 +1,59 @@
+"""training.models: compiling for training, BN momentum, and when the original's wiring is used."""
+import argparse
+import os
+import types
+
+import keras
+import numpy as np
+import pytest
+
+from core import run_config
+from core.config import ADAM_CLIPNORM, DEFAULT_LEARNING_RATE, LOSS_WEIGHTS
+from training.models import compile_model, set_batch_norm_momentum, uses_original_wiring
+from training.optimizers import FusedAdam
+from weights.original import converted_training_info
+
+
+def _tiny_model():
+    inputs = keras.Input((4,))
+    hidden = keras.layers.BatchNormalization(name="norm")(keras.layers.Dense(3)(inputs))
+    return keras.Model(inputs, {"classification": keras.layers.Dense(2)(hidden)})
+
+
+def test_compile_model_keeps_xla_off_where_keras_would_turn_it_on(monkeypatch):
+    """keras' jit_compile="auto" enables XLA when a GPU is visible; the train step must not use it."""
+    import tensorflow as tf
+
+    real = tf.config.list_physical_devices
+    fake_gpu = types.SimpleNamespace(name="/physical_device:GPU:0", device_type="GPU")
+    monkeypatch.setattr(tf.config, "list_physical_devices", lambda kind=None: real(kind) + [fake_gpu])
+
+    reference = _tiny_model()
+    reference.compile(optimizer="adam", loss="mse")
+    assert reference.jit_compile is True  # what keras alone would do on this "GPU machine"
+
+    generator = types.SimpleNamespace(model_points_array=lambda: np.zeros((1, 8, 3), "float32"))
+    args = argparse.Namespace(lr=DEFAULT_LEARNING_RATE, loss_weights=dict(LOSS_WEIGHTS), run_eagerly=False)
+    model = _tiny_model()
+    compile_model(model, generator, args)
+    assert model.jit_compile is False
+    assert isinstance(model.optimizer, FusedAdam)
+    assert model.optimizer.clipnorm == ADAM_CLIPNORM
+    assert float(model.optimizer.learning_rate) == pytest.approx(DEFAULT_LEARNING_RATE)
+
+
+def test_batch_norm_momentum_is_set_on_every_batch_norm_layer():
+    model = _tiny_model()
+    set_batch_norm_momentum(model, 0.9)
+    assert model.get_layer("norm").momentum == 0.9
+    with pytest.raises(SystemExit, match=r"--bn-momentum must be in \[0, 1\), got 1.0"):
+        set_batch_norm_momentum(model, 1.0)
+
+
+def test_the_original_wiring_follows_the_weights_or_the_resumed_run(tmp_path):
+    fresh = argparse.Namespace(resume=None, weights=None)
+    assert uses_original_wiring(fresh) is False
+    assert uses_original_wiring(argparse.Namespace(resume=None, weights="imagenet")) is False
+    converted_training_info(0, 1, 512).write(os.path.join(tmp_path, run_config.FILENAME))
+    assert uses_original_wiring(argparse.Namespace(resume=str(tmp_path), weights=None)) is True
+    assert uses_original_wiring(argparse.Namespace(resume=str(tmp_path / "no_info"), weights=None)) is False

@@ -1,0 +1,113 @@
+"""The networks of a training run: built (``--weights``, freezing, BN momentum) and compiled.
+
+Example:
+    >>> training_model, prediction_model = build_training_models(args, strategy, train_generator)  # doctest: +SKIP
+"""
+import os
+
+import keras
+
+import losses
+import model as model_lib
+from core import run_config
+from core.config import ADAM_CLIPNORM
+from training.distribute import multi_worker_model
+from training.optimizers import FusedAdam
+from weights.original import is_original_weights_file
+
+
+def build_training_models(args, strategy, train_generator):
+    """Training and prediction models built and compiled in ``strategy``'s scope.
+
+    Under ``--strategy multi-worker`` the training model is re-wrapped for that strategy
+    (``training.distribute.multi_worker_model``).
+
+    Returns:
+        tuple[keras.Model, keras.Model]: the compiled training model and the prediction model.
+    """
+    with strategy.scope():
+        training_model, prediction_model = build_models(args, train_generator.num_classes())
+        if args.strategy == "multi-worker":
+            training_model = multi_worker_model(training_model)
+        compile_model(training_model, train_generator, args)
+    return training_model, prediction_model
+
+
+def build_models(args, num_classes):
+    """Training and prediction models, with ``--weights`` and the freezing options applied."""
+    weights = args.weights
+    if weights not in (None, "imagenet") and not os.path.isfile(weights):
+        raise SystemExit(f"--weights {weights}: file not found")
+    args.original_bifpn_outputs = uses_original_wiring(args)
+    try:
+        models = model_lib.build_EfficientPose(
+            args.phi,
+            num_classes=num_classes,
+            freeze_bn=not args.no_freeze_bn,
+            freeze_backbone=args.freeze_backbone,
+            score_threshold=args.score_threshold,
+            input_size=args.input_size,
+            weights=weights,
+            original_bifpn_outputs=args.original_bifpn_outputs,
+        )
+    except (model_lib.WeightsUnavailableError, model_lib.WeightsMismatchError) as error:
+        raise SystemExit(f"--weights {weights}: {error}") from error
+    if args.bn_momentum is not None:
+        set_batch_norm_momentum(models[0], args.bn_momentum)
+    return models
+
+
+def uses_original_wiring(args):
+    """The original's BiFPN wiring when fine-tuning its weights (COCO EfficientDet or EfficientPose
+    files were trained with it), or when resuming a run that used it."""
+    if args.resume:
+        info_path = os.path.join(args.resume, run_config.FILENAME)
+        try:
+            return os.path.isfile(info_path) and run_config.RunConfig.read(info_path).original_bifpn_outputs
+        except run_config.RunConfigError as error:
+            raise SystemExit(f"--resume {args.resume}: {error}") from error
+    weights = args.weights
+    if weights in (None, "imagenet") or not is_original_weights_file(weights):
+        return False
+    print(f"--weights {weights}: the original EfficientPose/EfficientDet format; fine-tuning from it with "
+          "the original BiFPN wiring (original_bifpn_outputs)")  # fmt: skip
+    return True
+
+
+def set_batch_norm_momentum(training_model, momentum):
+    """Sets the moving-statistics momentum of every BatchNormalization layer (before tracing)."""
+    if not 0.0 <= momentum < 1.0:
+        raise SystemExit(f"--bn-momentum must be in [0, 1), got {momentum}")
+    for layer in training_model._flatten_layers(include_self=False):
+        if isinstance(layer, keras.layers.BatchNormalization):
+            layer.momentum = float(momentum)
+
+
+def compile_model(training_model, generator, args):
+    """Adam (:class:`training.optimizers.FusedAdam`) with the paper's clipnorm, the three losses and their weights.
+
+    Args:
+        training_model (keras.Model): the model to compile.
+        generator: the training generator (its ``model_points_array()`` feeds the transformation loss).
+        args (argparse.Namespace): ``lr``, ``loss_weights`` and ``run_eagerly``.
+    """
+    loss, loss_weights = losses.efficientpose_losses(generator.model_points_array(), loss_weights=args.loss_weights)
+    training_model.compile(
+        optimizer=FusedAdam(learning_rate=args.lr, clipnorm=ADAM_CLIPNORM),
+        loss=loss,
+        loss_weights=loss_weights,
+        run_eagerly=args.run_eagerly,
+        # keras' "auto" turns XLA on wherever a GPU is visible. The transformation loss gathers the
+        # positive anchors into dynamic shapes (tf.where), which XLA does not compile, and on CPU XLA
+        # runs the step about 10x slower than the plain graph.
+        jit_compile=False,
+    )
+
+
+def check_input_sizes(training_model, *data_generators):
+    """The generators prepare images for the model's input: a mismatch is a bug, caught before training."""
+    model_size = int(training_model.inputs[0].shape[1])
+    for generator in data_generators:
+        if generator.input_size != model_size:
+            raise SystemExit(f"internal error: the data is prepared at {generator.input_size} px for a model "
+                             f"built at {model_size} px")  # fmt: skip

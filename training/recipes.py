@@ -1,0 +1,126 @@
+"""Training recipes: the paper's hyper-parameters and the named CPU recipes of ``train.py --recipe``.
+
+A recipe is a set of defaults for train.py's options, keyed by the option's argparse ``dest``.
+:func:`validate_recipes` checks every key and value against the parser when it is built, so a
+misspelt key or a value the option would not accept fails at start-up, naming the recipe.
+
+Example:
+    >>> RECIPES["cpu-demo"]["epochs"]
+    14
+"""
+import argparse
+
+from core.config import LOSS_WEIGHTS
+
+# ReduceLROnPlateau of the original train.py, on the mean point distance (mm).
+PLATEAU_FACTOR = 0.5
+PLATEAU_PATIENCE = 25
+PLATEAU_MIN_DELTA = 1e-4
+PLATEAU_MIN_LR = 1e-7
+PLATEAU_MONITOR = "MixedAveragePointDistanceMean_in_mm"
+
+STRATEGIES = ("default", "mirrored", "multi-worker")
+
+# Named recipes: defaults for the options below, found by the learning benchmarks on 2 CPU cores
+# from random initialisation. ``paper`` changes nothing: it is the original's training, step for
+# step (tests/e2e/test_training_parity.py): Adam with per-variable clipnorm, batch 1, every batch norm
+# frozen except the BiFPN node ones, which the original's freeze_bn leaves training with batch
+# statistics and which stay so for fidelity (model._freeze). ``overfit`` and ``cpu-demo``
+# deliberately differ from it, because they start from random weights instead of the paper's
+# COCO-pretrained ones: EVERY batch norm trains (--no-freeze-bn) with momentum 0.9 instead of
+# 0.997, at input 256 instead of φ's 512, with 8 images per batch, a 10x learning rate with warm-up
+# and cosine decay, and no augmentation.
+_OVERFIT_RECIPE = {
+    "lr": 1e-3,
+    "warmup_steps": 25,
+    "input_size": 256,
+    "batch_size": 8,
+    "no_freeze_bn": True,
+    "bn_momentum": 0.9,
+    "no_color_augmentation": True,
+    "no_6dof_augmentation": True,
+    "steps": 25,
+    "epochs": 20,
+    "lr_schedule": "cosine",
+}
+
+RECIPES = {
+    "paper": {},
+    # tests/bench/bench_overfit.py: memorise 8 images of one object (no augmentation).
+    # Trainable BN at batch 1 learns fast but its per-image statistics differ from the moving
+    # averages inference uses (no detections at evaluation); frozen BN from random weights is an
+    # unnormalised network that learns classification very slowly. A batch of all 8 images makes
+    # batch and moving statistics agree.
+    "overfit": _OVERFIT_RECIPE,
+    # make demo (scripts/demo.sh): learn a small, easy synthetic Occlusion-layout dataset (3 objects,
+    # 270 training / 30 test images, rotations within 20° of an upright view, depth 390-410 mm) in
+    # 14 epochs of 25 steps, evaluated after every epoch, with an 11-minute cap (the README has what
+    # it reaches). Detection and the 2D centre are learned; rotation and depth only as coarsely as
+    # the narrow ranges let pass.
+    "cpu-demo": {**_OVERFIT_RECIPE, "epochs": 14, "eval_every": 1, "time_budget": 11.0},
+}
+
+
+def parse_loss_weights(text):
+    """``--loss-weights``: 'name=value,...' over :data:`LOSS_WEIGHTS` (names not given keep theirs)."""
+    weights = dict(LOSS_WEIGHTS)
+    for item in text.split(","):
+        if not item.strip():
+            continue
+        name, _, value = item.partition("=")
+        name = name.strip()
+        if name not in weights or not value:
+            raise argparse.ArgumentTypeError(
+                f"--loss-weights: expected name=value pairs with names {sorted(weights)}, got {item!r}"
+            )
+        weights[name] = float(value)
+    return weights
+
+
+def _option_text(key, value):
+    flag = "--" + key.replace("_", "-")
+    if value is True:
+        return flag
+    if isinstance(value, dict):
+        return f"{flag} " + ",".join(f"{name}={weight:g}" for name, weight in value.items())
+    return f"{flag} {value:g}" if isinstance(value, float) else f"{flag} {value}"
+
+
+def recipe_help():
+    """One line per recipe with the options it sets, for ``--help``."""
+    lines = []
+    for name, settings in RECIPES.items():
+        described = " ".join(_option_text(key, value) for key, value in settings.items())
+        lines.append(f"{name}: {described or 'the paper recipe (the defaults)'}")
+    return "; ".join(lines)
+
+
+class RecipeError(ValueError):
+    """A recipe names an option train.py does not have, or a value the option refuses."""
+
+
+def validate_recipes(parser, recipes=None):
+    """Checks every recipe key against ``parser``'s options and every value against the option's type.
+
+    Args:
+        parser (argparse.ArgumentParser): train.py's parser.
+        recipes (dict | None): name -> settings (default: :data:`RECIPES`).
+
+    Raises:
+        RecipeError: the recipe, the key and what is wrong.
+    """
+    actions = {action.dest: action for action in parser._actions}  # argparse has no public lookup by dest
+    for name, settings in (RECIPES if recipes is None else recipes).items():
+        for key, value in settings.items():
+            action = actions.get(key)
+            if action is None or key in ("help", "recipe"):
+                raise RecipeError(f"recipe {name!r}: {key!r} is not an option of train.py")
+            if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+                if not isinstance(value, bool):
+                    raise RecipeError(f"recipe {name!r}: {key} = {value!r}; the flag takes True or False")
+                continue
+            if action.choices is not None and value not in action.choices:
+                raise RecipeError(f"recipe {name!r}: {key} = {value!r}; choose from {list(action.choices)}")
+            if action.type in (int, float) and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                                 or (action.type is int and not isinstance(value, int))):
+                raise RecipeError(f"recipe {name!r}: {key} = {value!r}; expected {action.type.__name__}")
