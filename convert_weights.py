@@ -23,11 +23,10 @@ from core import cli
 cli.quiet_logs()
 
 from core import run_config
-from weights.original import (  # noqa: F401  (re-exported for the callers that still import this command)
+from weights.original import (
     ORIGINAL_OCCLUSION_OBJECT_IDS,
     WeightsFormatError,
     converted_training_info,
-    is_original_weights_file,
     read_original_weights,
 )
 

@@ -70,7 +70,7 @@ def _parse_args(argv):
     parser.add_argument("--score-threshold", type=float,
                         help="the lowest score threshold the export can serve: the threshold of its NMS (default: "
                              f"{EXPORT_SCORE_THRESHOLD}, or the model's when lower). Evaluate and inference apply "
-                             "their own --score-threshold (default: the training run's) on top of it, as on Keras")
+                             "their own --score-threshold, the training run's unless given, on top of it, as on Keras")
     parser.add_argument("--no-verify", action="store_true", help="skip the parity check against Keras")
     parser.add_argument("--verify-image", help="image for the parity check (default: reproducible noise)")
     parser.add_argument("--threads", type=int, help="CPU threads for the parity check")

@@ -15,7 +15,7 @@ import pytest
 import synthesize
 import training
 
-REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TIMEOUT_S = 300
 
 # Splits the host CPU into two logical devices, then runs train.main with the given argv.

@@ -13,7 +13,7 @@ import synthesize
 import train
 import training
 
-REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 STEPS = 4
 EPOCHS = 3
 LEARNING_RATE = 1e-3
