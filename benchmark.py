@@ -50,7 +50,7 @@ from runtime.benchmark_report import (
     side_by_side,
     table5,
 )
-from runtime.export.common import INT8_FORMATS
+from runtime.export.common import INT8_FORMATS, unavailable_reason  # noqa: F401  (also benchmark.unavailable_reason)
 from runtime.predictors import BACKENDS, configure_tensorflow_threads
 from runtime.timing import (
     BENCHMARK_TRANSLATION_SCALE,
@@ -75,18 +75,6 @@ BENCHMARK_PLOT = "runtime_vs_objects.png"
 SIDE_BY_SIDE_PLOT = "side_by_side.png"
 
 Config = collections.namedtuple("Config", "model backend precision variant objects batch_size")
-
-
-def unavailable_reason(backend, precision):
-    """Why ``backend`` cannot run at ``precision`` here, or None when it can."""
-    if precision == "f32":
-        return None
-    if precision == "bf16":
-        return None if backend == "openvino" else (
-            f"{backend} has no bf16 inference mode on the CPU here (OpenVINO's INFERENCE_PRECISION_HINT is the bf16 path)")
-    if backend not in INT8_FORMATS:
-        return f"export.py --precision int8 does not offer {backend} (int8 formats: {', '.join(INT8_FORMATS)})"
-    return None
 
 
 def model_settings(args):

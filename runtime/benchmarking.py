@@ -30,7 +30,7 @@ import keras
 import numpy as np
 
 from core import geometry
-from runtime.export.common import DEFAULT_EXTENSIONS, INT8_FORMATS
+from runtime.export.common import DEFAULT_EXTENSIONS
 from runtime.export.dispatch import export, export_int8
 from runtime.export.saved_model import export_saved_model
 from runtime.folding import fold_batch_normalization
@@ -310,16 +310,6 @@ class CountControlledModel:
 # --------------------------------------------------------------------------------------------
 
 
-def unavailable_reason(backend, precision):
-    """Why ``backend`` cannot run at ``precision`` here, or None when it can."""
-    if precision == "f32":
-        return None
-    if precision == "bf16":
-        return None if backend == "openvino" else (
-            f"{backend} has no bf16 inference mode on the CPU here (OpenVINO's INFERENCE_PRECISION_HINT is the bf16 path)")
-    if backend not in INT8_FORMATS:
-        return f"export.py --precision int8 does not offer {backend} (int8 formats: {', '.join(INT8_FORMATS)})"
-    return None
 
 
 class Int8Exporter:

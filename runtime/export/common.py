@@ -197,3 +197,15 @@ def resolve_output(output, export_format, weights=None):
         return output
     stem = os.path.basename(default_output(weights, export_format)) if weights else "model" + DEFAULT_EXTENSIONS[export_format]
     return os.path.join(output, stem)
+
+
+def unavailable_reason(backend, precision):
+    """Why ``backend`` cannot run at ``precision`` here, or None when it can."""
+    if precision == "f32":
+        return None
+    if precision == "bf16":
+        return None if backend == "openvino" else (
+            f"{backend} has no bf16 inference mode on the CPU here (OpenVINO's INFERENCE_PRECISION_HINT is the bf16 path)")
+    if backend not in INT8_FORMATS:
+        return f"export.py --precision int8 does not offer {backend} (int8 formats: {', '.join(INT8_FORMATS)})"
+    return None
