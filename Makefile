@@ -2,13 +2,19 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+BASE_STAMP := $(VENV)/.installed-base
 DEMO_DIR ?= demo_output
 
 .PHONY: venv test demo bench lint clean
 
-$(STAMP): setup.py
+# The library and its commands (what make demo needs), then the test tools and export runtimes.
+$(BASE_STAMP): setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e .
+	touch $(BASE_STAMP)
+
+$(STAMP): $(BASE_STAMP)
 	$(PY) -m pip install --quiet -e '.[dev,deploy]'
 	touch $(STAMP)
 
@@ -22,7 +28,7 @@ test: $(STAMP)
 	TF_CPP_MIN_LOG_LEVEL=3 $(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile --durations=15 tests; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "no tests collected: failing"; exit 1; fi; exit $$rc
 
-demo: $(STAMP)
+demo: $(BASE_STAMP)
 	TF_CPP_MIN_LOG_LEVEL=3 bash scripts/demo.sh $(PY) $(DEMO_DIR)
 
 bench: $(STAMP)

@@ -62,8 +62,10 @@ from runtime.timing import (
     summarise_record,
     time_interleaved,
 )
+from weights.formats import check_model_file
 
 DEFAULT_NUM_CLASSES = 8
+MAX_OBJECTS = 99  # --objects: detections one count-controlled model can be set to return
 DEFAULT_RUNS = 30
 DEFAULT_WARMUP = 5
 # Images per call in throughput mode: the batch an offline job would feed.
@@ -77,17 +79,15 @@ SIDE_BY_SIDE_PLOT = "side_by_side.png"
 Config = collections.namedtuple("Config", "model backend precision variant objects batch_size")
 
 
-def model_settings(args):
-    """(φ, class count, input size, original BiFPN wiring): the command line's, else the run
-    configuration (training_info.json) beside --weights, else defaults."""
-    from runtime.loading import read_run_config
+# The model's settings where neither the command line nor the training_info.json beside --weights gives them.
+SETTING_DEFAULTS = {"phi": 0, "num_classes": DEFAULT_NUM_CLASSES, "input_size": None, "original_bifpn_outputs": False}
 
-    config = read_run_config(args.weights) if args.weights else None
-    phi = args.phi if args.phi is not None else (config.phi if config else 0)
-    num_classes = args.num_classes if args.num_classes is not None else (
-        config.num_classes if config else DEFAULT_NUM_CLASSES)
-    input_size = args.input_size if args.input_size is not None else (config.input_size if config else None)
-    return int(phi), int(num_classes), input_size, bool(config and config.original_bifpn_outputs)
+
+def model_settings(args, verbose=False):
+    """(φ, class count, input size, original BiFPN wiring): the command line's, else the run
+    configuration (training_info.json) beside --weights, else defaults (``core.cli.resolve_settings``)."""
+    settings, _ = cli.resolve_settings(args, cli.model_config(args.weights), SETTING_DEFAULTS, verbose=verbose)
+    return int(settings["phi"]), int(settings["num_classes"]), settings["input_size"], settings["original_bifpn_outputs"]
 
 
 def build_controlled(args, pose_heads, image_rgb):
@@ -217,24 +217,23 @@ def _print_progress(entry):
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="See the module docstrings of benchmark and runtime.benchmarking for how "
-                                            "the object count is controlled.")
+    parser = cli.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="See the module docstrings of benchmark and runtime.benchmarking for how "
+                                       "the object count is controlled.")
     parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
-    parser.add_argument("--phi", type=int, default=None, choices=range(8), metavar="{0..7}",
-                        help="φ (default: the training_info.json beside --weights, else 0)")
-    parser.add_argument("--input-size", type=int, help="network input side (default: φ's, 512 at φ=0)")
-    parser.add_argument("--num-classes", type=int, default=None,
-                        help=f"classes (default: the training_info.json beside --weights, else {DEFAULT_NUM_CLASSES}, as Occlusion)")
-    parser.add_argument("--weights", help="trained EfficientPose weights (default: random, batch-norm calibrated)")
+    cli.add_model_options(
+        parser, "trained EfficientPose Keras weights (.weights.h5, .keras; default: random, batch-norm calibrated); "
+        f"without them --num-classes defaults to {DEFAULT_NUM_CLASSES}, as Occlusion",
+        include=("weights", "phi", "num_classes", "input_size", "threads"), required_weights=False,
+        threads_help="CPU threads for every runtime: TensorFlow's intra- and inter-op pools, ONNX Runtime's intra-op "
+                     "threads, OpenVINO's INFERENCE_NUM_THREADS, TFLite's num_threads (default: each runtime's own "
+                     "choice); the report prints what each used",
+    )  # fmt: skip
     parser.add_argument("--image", help="benchmark image, resized to 640x480 (default: random 640x480 noise)")
-    parser.add_argument("--runs", type=int, default=DEFAULT_RUNS, help="timed runs (default: %(default)s)")
-    parser.add_argument("--warmup", type=int, default=DEFAULT_WARMUP, help="untimed runs first (default: %(default)s)")
-    parser.add_argument("--threads", type=int,
-                        help="CPU threads for every runtime: TensorFlow's intra- and inter-op pools, ONNX Runtime's "
-                             "intra-op threads, OpenVINO's INFERENCE_NUM_THREADS, TFLite's num_threads (default: each "
-                             "runtime's own choice); the report prints what each used")
+    parser.add_argument("--runs", type=cli.positive_int, default=DEFAULT_RUNS, help="timed runs (default: %(default)s)")
+    parser.add_argument("--warmup", type=cli.non_negative_int, default=DEFAULT_WARMUP,
+                        help="untimed runs first (default: %(default)s)")
     parser.add_argument("--backend", nargs="+", default=["keras"], choices=BACKENDS,
                         help="runtimes to time; exports are made on the fly (default: keras)")
     parser.add_argument("--precision", nargs="+", default=["f32"], choices=PRECISIONS,
@@ -242,10 +241,10 @@ def build_parser():
                              "precision, fast on CPUs with AVX512-BF16/AMX, outside the 1e-3 parity of f32); int8 "
                              "(export.py's quantisation, calibrated on the benchmark image). Pairs a backend does not "
                              "offer are listed as not available (default: f32)")
-    parser.add_argument("--objects", type=int, nargs="+",
+    parser.add_argument("--objects", type=cli.number_in(1, MAX_OBJECTS, int), nargs="+",
                         help="object counts (default: 1..8 for keras, 1 and 8 for exports); bf16, int8, the Keras "
                              "variants and throughput mode run at the first")
-    parser.add_argument("--throughput-batch", type=int, default=DEFAULT_THROUGHPUT_BATCH,
+    parser.add_argument("--throughput-batch", type=cli.non_negative_int, default=DEFAULT_THROUGHPUT_BATCH,
                         help="images per call in throughput mode, for images/s of offline processing; 0 or 1 skips "
                              "it (default: %(default)s)")
     parser.add_argument("--no-vanilla", action="store_true", help="skip the vanilla EfficientDet")
@@ -278,11 +277,14 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     if args.openvino_precision:
         args.precision = [args.openvino_precision]
+    # The cheap checks, before TensorFlow loads: the output, the files, the run configuration.
     outputs.check_output(args.output, is_previous_output, args.overwrite)
-    if any(count < 1 or count > 99 for count in args.objects or []):
-        raise SystemExit("--objects: counts must be in 1..99")
-    if args.throughput_batch < 0:
-        raise SystemExit("--throughput-batch: must be 0 (off) or a positive batch size")
+    cli.check_exists(args.image, "--image")
+    benchmark_image(args.image)  # decodes: an unreadable image fails here, not after TensorFlow
+    if args.weights is not None:  # Keras weights: the benchmark makes each --backend's export itself
+        cli.check_keras_weights(args.weights, "benchmark.py", "; it makes each --backend's export itself")
+        check_model_file(args.weights)
+    model_settings(args, verbose=args.verbose)
     configure_tensorflow_threads(args.threads)
     machine = machine_description(args.threads)
     print(f"CPU: {machine['cpu']} ({machine['usable_cores']} usable cores); threads: "

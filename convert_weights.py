@@ -36,7 +36,7 @@ def _object_metadata(args):
     from generators.files import LINEMOD_OBJECT_NAMES, LINEMOD_SYMMETRIC_OBJECTS
 
     if args.object_ids:
-        object_ids = [int(value) for value in args.object_ids.split(",")]
+        object_ids = args.object_ids
     elif args.dataset == "occlusion":
         object_ids = list(ORIGINAL_OCCLUSION_OBJECT_IDS)
     elif args.dataset == "linemod":
@@ -57,23 +57,35 @@ def _object_metadata(args):
     return class_names, object_ids, symmetric
 
 
+def _id_list(text):
+    """``--object-ids 1,5,6`` -> [1, 5, 6], each a positive integer."""
+    try:
+        ids = [int(value) for value in text.split(",")]
+    except ValueError:
+        ids = []
+    if not ids or min(ids) < 1:
+        raise argparse.ArgumentTypeError(f"expected comma-separated positive integer ids, got {text!r}")
+    return ids
+
+
 def build_parser():
     """The argument parser."""
-    parser = argparse.ArgumentParser(
+    parser = cli.ArgumentParser(
         description="Convert the original EfficientPose's Keras 2 .h5 weights to this port's .weights.h5 "
                     "(and write the training_info.json that evaluate.py, inference.py and export.py read).")  # fmt: skip
     parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     parser.add_argument("weights", help="the original's .h5 file (save_weights or whole-model layout)")
     parser.add_argument("--phi", type=int, required=True, choices=range(8), metavar="{0..7}",
                         help="φ the file was trained with (the published Linemod/Occlusion files are φ=0)")
-    parser.add_argument("--num-classes", type=int, required=True,
+    parser.add_argument("--num-classes", type=cli.positive_int, required=True,
                         help="class count of the file: 1 for a Linemod object, 8 for Occlusion")
     parser.add_argument("--output", required=True, help="the .weights.h5 to write; training_info.json goes beside it")
     parser.add_argument("--dataset", choices=("linemod", "occlusion"),
                         help="fill the object metadata from the original's conventions: Linemod (with --object-id) "
                              "or Occlusion (its 8 objects 1, 5, 6, 8, 9, 10, 11, 12 in its class order)")
-    parser.add_argument("--object-id", type=int, help="Linemod object id of a --dataset linemod file, e.g. 8 (driller)")
-    parser.add_argument("--object-ids", help="comma-separated dataset object ids, one per class, in class order")
+    parser.add_argument("--object-id", type=cli.positive_int, help="Linemod object id of a --dataset linemod file, e.g. 8 (driller)")
+    parser.add_argument("--object-ids", type=_id_list, metavar="ID,ID",
+                        help="comma-separated dataset object ids, one per class, in class order")
     parser.add_argument("--class-names", help="comma-separated class names, one per class")
     parser.add_argument("--models-info", help="the dataset's models_info file (diameters, symmetries) for evaluation")
     parser.add_argument("--overwrite", action="store_true",

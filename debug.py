@@ -35,8 +35,10 @@ Command line::
 The options may also follow the dataset subcommand.
 """
 import argparse
+import collections
 import json
 import os
+import sys
 
 import cv2
 
@@ -50,18 +52,22 @@ import generators
 from core import anchors as anchor_lib
 from core.drawing import draw_box, draw_point, draw_pose, label_color
 from core.geometry import cuboid_corners
+from core.run_config import resolve_input_size
+from weights.formats import check_model_file
 
+# φ and the input size where neither the command line nor the training_info.json of --weights gives them.
+SETTING_DEFAULTS = {"phi": 0, "num_classes": None, "input_size": lambda decided: resolve_input_size(decided["phi"])}
 ANCHOR_COLOR = (200, 200, 200)
 CENTER_COLOR = (255, 255, 0)
 
 TRAINING_STEP_FILES = ("targets.npz", "losses.json", "gradients.npz", "after_one_step.npz")
 
-TRAINING_STEP_HELP = (
-    "write one training step of train.py's default (paper) recipe for the batch --images, from --weights: "
-    "targets.npz, losses.json, gradients.npz (before clipping) and after_one_step.npz, in the original "
-    "EfficientPose's layout and variable names; drop-connect and augmentation off. For training that gives "
-    "NaN or a stuck ADD (docs/training_step.md)"
-)
+WEIGHTS_HELP = ("--training-step: this project's .weights.h5 / .keras (φ and classes from the training_info.json "
+                "beside it, or --phi / --num-classes) or the original's .h5")
+TRAINING_STEP_HELP = ("write one training step of train.py's default (paper) recipe for the batch --images, from "
+                      "--weights: targets.npz, losses.json, gradients.npz (before clipping) and after_one_step.npz, in "
+                      "the original EfficientPose's layout and variable names; drop-connect and augmentation off. For "
+                      "training that gives NaN or a stuck ADD (docs/training_step.md)")  # fmt: skip
 
 
 def _add_options(parser, defaults=True):
@@ -74,7 +80,7 @@ def _add_options(parser, defaults=True):
                              "write is refused")
     parser.add_argument("--overwrite", action="store_true", default=default(False),
                         help="replace an existing --out folder whatever it holds")
-    parser.add_argument("--num-images", type=int, default=default(5), help="images to write (default: 5)")
+    parser.add_argument("--num-images", type=cli.positive_int, default=default(5), help="images to write (default: 5)")
     parser.add_argument("--images", type=_image_ids, default=default(None), metavar="ID,ID,...",
                         help="image ids (the rgb/ file stems, e.g. 0003,0224; SCENE/STEM for BOP): the images "
                              "to draw instead of the first --num-images, or the batch of --training-step, in order")
@@ -82,20 +88,13 @@ def _add_options(parser, defaults=True):
                         help="apply 6D and colour augmentation (the default for the images, not for --training-step)")
     parser.add_argument("--no-augment", dest="augment", action="store_false", default=argparse.SUPPRESS,
                         help="no augmentation")
-    parser.add_argument("--seed", type=int, default=default(0), help="augmentation seed (default: 0)")
-    parser.add_argument("--phi", type=int, default=default(None), choices=range(8), metavar="{0..7}",
-                        help="EfficientPose φ: the input size of the images (default: 0); with --training-step the "
-                             "φ of --weights when no training_info.json says it")
-    parser.add_argument("--num-classes", type=int, default=default(None),
-                        help="--training-step: the class count of --weights when no training_info.json says it "
-                             "(default: the file's, else the dataset's)")
-    parser.add_argument("--input-size", type=int, default=default(None), help="explicit input size, overrides --phi")
+    parser.add_argument("--seed", type=cli.seed, default=default(0), help="augmentation seed (default: 0)")
+    # φ and the input size set the network input of the images too; --weights and --num-classes are --training-step's.
+    cli.add_model_options(parser, WEIGHTS_HELP, include=("weights", "phi", "num_classes", "input_size"),
+                          required_weights=False, repeated=not defaults)  # fmt: skip
     parser.add_argument("--split", choices=("train", "test"), default=default("train"),
                         help="which split to read (default: train)")
     parser.add_argument("--training-step", action="store_true", default=default(False), help=TRAINING_STEP_HELP)
-    parser.add_argument("--weights", default=default(None),
-                        help="--training-step: this project's .weights.h5 / .keras (φ and classes from the "
-                             "training_info.json beside it, or --phi / --num-classes) or the original's .h5")
 
 
 def _image_ids(text):
@@ -107,7 +106,7 @@ def _image_ids(text):
 
 def build_parser():
     """The argument parser."""
-    parser = argparse.ArgumentParser(
+    parser = cli.ArgumentParser(
         description=__doc__.split("\n\n")[0],
         epilog="Training gives NaN or a stuck ADD? Write out one step and look at it (docs/training_step.md): "
                "python debug.py --training-step --weights W --images 0003,0224 --split train --no-augment "
@@ -138,9 +137,30 @@ def parse_args(argv=None):
     return args
 
 
-def scaled_camera_matrix(camera_matrix, image_scale):
-    """K of the resized image: focal lengths and principal point times image_scale."""
-    return np.diag([image_scale, image_scale, 1.0]) @ np.asarray(camera_matrix, dtype=np.float64)
+def check_inputs(args):
+    """The cheap checks before TensorFlow loads (--out, --weights, its training_info.json); returns the settings."""
+    cli.check_dataset_root(args)
+    if args.training_step:
+        outputs.check_output(args.out, is_previous_training_step, args.overwrite, option="--out")
+        cli.check_keras_weights(args.weights, "debug.py --training-step")
+        check_model_file(args.weights)
+        config = cli.model_config(args.weights)
+    else:
+        outputs.check_output(args.out, is_previous_output, args.overwrite, option="--out")
+        config = None
+    return cli.resolve_settings(args, config, SETTING_DEFAULTS, verbose=args.verbose)[0]
+
+
+def warn_repeated_ids(generator):
+    """Warns of image ids that the split file lists more than once (train.py reads each as often as listed)."""
+    ids, folder = getattr(generator, "image_ids", None), getattr(generator, "folder", None)
+    repeated = sorted(image_id for image_id, count in collections.Counter(ids or ()).items() if count > 1)
+    if repeated and folder is not None:
+        from generators.linemod import SPLIT_FILES  # TensorFlow: generators import Keras, loaded by now
+        split_path = os.path.join(folder, SPLIT_FILES[generator.train])
+        shown = ", ".join(f"{image_id:04d}" for image_id in repeated[:10]) + (", ..." if len(repeated) > 10 else "")
+        print(f"warning: {split_path} lists {len(repeated)} image id(s) more than once ({shown}); train.py reads "
+              "each as often as it is listed", file=sys.stderr)  # fmt: skip
 
 
 def draw_raw(sample, generator):
@@ -168,7 +188,9 @@ def draw_network(sample, generator):
                                             transformation[:, anchor_lib.CENTER_OFFSET_COLUMNS])
     for anchor in generator.anchors[positive]:
         draw_box(image, anchor, ANCHOR_COLOR, thickness=1)
-    camera_matrix = scaled_camera_matrix(sample["camera_matrix"], sample["image_scale"])
+    # K of the resized image: focal lengths and principal point times the image scale.
+    scale = sample["image_scale"]
+    camera_matrix = np.diag([scale, scale, 1.0]) @ np.asarray(sample["camera_matrix"], dtype=np.float64)
     seen = set()
     for k in range(len(positive)):
         label = int(transformation[k, anchor_lib.CLASS_COLUMN])
@@ -204,13 +226,11 @@ def is_previous_training_step(path):
     return os.path.isdir(path) and set(os.listdir(path)) <= set(TRAINING_STEP_FILES)
 
 
-# --------------------------------------------------------------------------------------------
-# --training-step
-# --------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------- --training-step
 
 
 def run_training_step(args):
-    """``--training-step``: writes the four files into ``args.out``; returns their paths."""
+    """``--training-step``: writes the four files into ``args.out``; returns their paths (after :func:`check_inputs`)."""
     # Deferred (a command): --help and argument errors must not wait for TensorFlow.
     from generators.common import collate
     from training.step import (
@@ -223,7 +243,6 @@ def run_training_step(args):
     )
     from weights.names import original_variable_names
 
-    outputs.check_output(args.out, is_previous_training_step, args.overwrite, option="--out")
     settings = network_settings(args)
     extra = {} if settings["translation_scale"] is None else {"translation_scale": settings["translation_scale"]}
     generator = generators.create_generator(
@@ -235,6 +254,7 @@ def run_training_step(args):
     if settings["num_classes"] != generator.num_classes():
         raise ValueError(f"--weights {args.weights} has {settings['num_classes']} classes, the dataset "
                          f"{generator.num_classes()} ({', '.join(generator.class_names)})")  # fmt: skip
+    warn_repeated_ids(generator)
     indices = image_indices(generator, args.images, args.split)
     inputs, targets = collate([generator.load_sample(index) for index in indices])
     options = paper_recipe_options()
@@ -286,13 +306,13 @@ def _print_training_step(report, gradients, args):
     print(f"  -> {', '.join(os.path.join(args.out, name) for name in TRAINING_STEP_FILES)}")
 
 
-def write_images(args):
-    """The default mode: the raw and network images; returns their paths."""
-    outputs.check_output(args.out, is_previous_output, args.overwrite, option="--out")
+def write_images(args, settings):
+    """The default mode: the raw and network images; returns their paths (after :func:`check_inputs`)."""
     generator = generators.create_generator(
-        args, train=args.split == "train", phi=0 if args.phi is None else args.phi, input_size=args.input_size,
+        args, train=args.split == "train", phi=settings["phi"], input_size=settings["input_size"],
         seed=args.seed, six_dof_augmentation=args.augment, color_augmentation=args.augment, shuffle=False,
     )  # fmt: skip
+    warn_repeated_ids(generator)
     if args.images:
         from training.step import image_indices
 
@@ -320,16 +340,10 @@ def write_images(args):
 
 
 def main(argv=None):
-    """Writes the debug images, or with ``--training-step`` the training-step files.
-
-    Args:
-        argv (list[str] | None): command line (default: ``sys.argv[1:]``).
-
-    Returns:
-        list[str]: the written paths.
-    """
+    """Writes the debug images (or with ``--training-step`` its files) for ``argv``; returns the written paths."""
     args = parse_args(argv)
-    return run_training_step(args) if args.training_step else write_images(args)
+    settings = check_inputs(args)
+    return run_training_step(args) if args.training_step else write_images(args, settings)
 
 
 if __name__ == "__main__":

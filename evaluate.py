@@ -15,8 +15,9 @@ the BOP19 average recalls AR_VSD (when the split has ``depth/``), AR_MSSD, AR_MS
 eval/bop/scoring.py.
 
 ``--phi``, ``--input-size`` and ``--score-threshold`` default to the ``training_info.json`` that
-train.py writes beside its checkpoints, when there is one, and otherwise to φ=0 at its table size.
-The test split is evaluated without augmentation.
+train.py writes beside its checkpoints, when there is one, and otherwise to φ=0 at its table size
+(``core.cli.resolve_settings``; ``--verbose`` prints where each came from). Every option is checked
+before TensorFlow loads. The test split is evaluated without augmentation.
 
 Output: the per-object ADD(-S) row in the layout of the paper's Table 2 (Linemod) and Table 3
 (Occlusion), objects as columns and symmetric objects marked ``*``, then one row per object with
@@ -37,6 +38,7 @@ from core import cli, outputs, run_config
 cli.quiet_logs()
 
 from eval.bop import results_io, scoring, split
+from weights.formats import check_model_file
 
 # Deferred: they import TensorFlow (the evaluator runs the model), which --help must not wait for.
 evaluator = cli.lazy_import("eval.evaluator")
@@ -46,16 +48,14 @@ runtime = cli.lazy_import("runtime")
 
 def build_parser():
     """The argument parser (dataset subcommands from ``generators``)."""
-    parser = argparse.ArgumentParser(description="Evaluate an EfficientPose model and print the metrics table.")
+    parser = cli.ArgumentParser(description="Evaluate an EfficientPose model and print the metrics table.")
 
     parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing --output / --plot that this command did not write (otherwise "
                              "such a file is refused before the evaluation starts)")
-    parser.add_argument("--weights", default=None,
-                        help="the model: train.py's .weights.h5, a .keras model, the original EfficientPose's .h5, "
-                             "or an export (SavedModel folder, .onnx, .xml, .tflite) with its training_info.json; "
-                             "required unless --score-bop-results is given")
+    cli.add_model_options(parser, f"{cli.WEIGHTS_HELP}; required unless --score-bop-results is given",
+                          include=("weights", "phi", "input_size", "score_threshold", "threads"), required_weights=False)
     parser.add_argument("--bop-results", metavar="OUT", default=None,
                         help="bop dataset: write the BOP19 results CSV here (a folder gets "
                              "efficientpose_DATASET-SPLIT.csv); only target images are predicted when "
@@ -65,15 +65,11 @@ def build_parser():
                         help="score this BOP19 results file (scene_id,im_id,obj_id,score,R,t,time) against the "
                              "bop dataset's --test-split instead of evaluating a model; --output writes the JSON "
                              "(keys AR_MSSD, AR_MSPD, AR_VSD (null without depth/), AR, per_object)")
-    parser.add_argument("--phi", type=int, default=None, choices=range(8),
-                        help="scaling coefficient φ (default: from training_info.json, else 0)")
-    parser.add_argument("--input-size", type=int, default=None,
-                        help="network input size (default: from training_info.json, else the φ table's)")
-    parser.add_argument("--score-threshold", type=float, default=None,
-                        help=f"detection score threshold (default: from training_info.json, else {run_config.DEFAULT_SCORE_THRESHOLD})")
     parser.add_argument("--split", choices=("test", "train"), default="test", help="split to evaluate (default: test)")
     parser.add_argument("--output", default=None, help="write every number to this JSON file")
-    parser.add_argument("--plot", default=None, help="save the ADD(-S) accuracy-vs-threshold curve to this PNG")
+    parser.add_argument("--plot", default=None,
+                        help="save the ADD(-S) accuracy-vs-threshold curve to this PNG (.png is added when the name "
+                             "lacks it)")
     parser.add_argument("--validation-image-save-path", default=None,
                         help="save every image with ground-truth and predicted cuboids here")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -94,45 +90,33 @@ def _add_bop_scoring_options(subparsers):
         subparser.add_argument("--output", default=argparse.SUPPRESS, help="same as --output before the dataset")
 
 
-def _run_config(weights):
-    try:
-        return runtime.read_run_config(weights)
-    except runtime.ModelLoadError as error:
-        raise SystemExit(str(error)) from error
+# The settings of a model, when neither the command line nor its training_info.json gives them.
+# A score threshold of None is the model's own: 0.5 for Keras weights, an export's NMS threshold.
+SETTING_DEFAULTS = {"phi": 0, "input_size": lambda decided: run_config.resolve_input_size(decided["phi"]),
+                    "score_threshold": None, "threads": None}  # fmt: skip
+# What a model run takes, and --score-bop-results (which runs no model) does not.
+MODEL_RUN_OPTIONS = ("weights", "phi", "input_size", "score_threshold", "threads", "bop_results", "plot",
+                     "validation_image_save_path")  # fmt: skip
 
 
-def resolve_settings(args):
-    """φ, input size and score threshold: the command line, else training_info.json, else defaults."""
-    config = _run_config(args.weights)
-    phi = args.phi if args.phi is not None else (config.phi if config else 0)
-    input_size = args.input_size if args.input_size is not None else (config.input_size if config else None)
-    input_size = run_config.resolve_input_size(phi, input_size)
-    # None: the model's own, decided by runtime.load_predictor (the training run's, else the default
-    # for Keras weights; the run's or the export's NMS threshold for an export).
-    return phi, int(input_size), args.score_threshold
-
-
-def load_prediction_model(weights, phi, num_classes, input_size, score_threshold):
+def load_prediction_model(weights, config, num_classes, settings):
     """The model as a ``runtime.Predictor``: Keras weights (loaded strictly; the original's ``.h5``
     converted in memory) or any export (SavedModel, ONNX, OpenVINO, TFLite) with the
     ``training_info.json`` beside it. A model that does not fit the dataset stops with what differs."""
+    input_size = settings["input_size"]
     try:
-        predictor = runtime.load_predictor(weights, phi=phi, num_classes=num_classes, input_size=input_size,
-                                           score_threshold=score_threshold)  # fmt: skip
+        predictor = runtime.load_predictor(weights, phi=settings["phi"], num_classes=num_classes, input_size=input_size,
+                                           score_threshold=settings["score_threshold"], threads=settings["threads"])
     except (runtime.ModelLoadError, FileNotFoundError, ValueError) as error:
         raise SystemExit(f"--weights: {error}") from error
     if predictor.input_size != input_size:
         raise SystemExit(f"--weights {weights}: the model's input is {predictor.input_size}, the data is prepared "
                          f"for {input_size} (--input-size or its training_info.json)")  # fmt: skip
-    config = _run_config(weights)
     recorded = config.num_classes if config else None
     if predictor.backend != "keras" and recorded is not None and recorded != num_classes:
         raise SystemExit(f"--weights {weights}: its training_info.json says {recorded} classes, the dataset has "
                          f"{num_classes} objects")  # fmt: skip
     return predictor
-
-
-# --------------------------------------------------------------------------- BOP19
 
 
 # --------------------------------------------------------------------------- BOP19
@@ -242,19 +226,34 @@ def main(argv=None):
     """
     parser = build_parser()
     args = parser.parse_args(argv)
-    check_outputs(args)
+    if args.plot:  # the path checked, written and reported: matplotlib adds .png to a name without it
+        args.plot = outputs.final_path(args.plot, ".png")
     if args.score_bop_results:
+        unused = [f"--{name.replace('_', '-')}" for name in MODEL_RUN_OPTIONS if getattr(args, name) is not None]
+        if unused:
+            parser.error(f"--score-bop-results scores a results file and runs no model: {', '.join(unused)} "
+                         f"would be ignored; leave {'it' if len(unused) == 1 else 'them'} out, or leave out "
+                         "--score-bop-results to evaluate the model")  # fmt: skip
+        check_outputs(args)
         return score_bop_results(args)
     if args.weights is None:
         parser.error("--weights is required (unless --score-bop-results is given)")
     if args.bop_results and args.dataset_type != "bop":
         parser.error(f"--bop-results needs the bop dataset subcommand, got {args.dataset_type}")
-    phi, input_size, score_threshold = resolve_settings(args)
+    # The cheap checks, before TensorFlow loads: the outputs, the data, the model file and its training_info.json.
+    check_outputs(args)
+    cli.check_dataset_root(args)
+    cli.check_exists(args.weights)
+    check_model_file(args.weights)
+    config = cli.model_config(args.weights)
+    # φ, input size, score threshold and threads: the command line, else training_info.json, else the defaults.
+    settings, _ = cli.resolve_settings(args, config, SETTING_DEFAULTS, verbose=args.verbose)
+    phi, input_size = settings["phi"], settings["input_size"]
     reader = generators.create_generator(
         args, train=args.split == "train", phi=phi, input_size=input_size,
         six_dof_augmentation=False, color_augmentation=False, shuffle=False,
     )  # fmt: skip
-    prediction_model = load_prediction_model(args.weights, phi, reader.num_classes(), input_size, score_threshold)
+    prediction_model = load_prediction_model(args.weights, config, reader.num_classes(), settings)
     score_threshold = prediction_model.effective_score_threshold
     objects = evaluator.object_infos_from_reader(reader)
     bop_scores = None

@@ -24,7 +24,6 @@ error. At bf16 and int8 the detections must agree and the drift is reported
 Example:
     python export.py --weights snapshots/phi_0_occlusion_best.keras --format onnx --output model.onnx
 """
-import argparse
 import os
 import sys
 import time
@@ -47,13 +46,22 @@ from runtime.export.common import (
     resolve_output,
 )
 from runtime.predictors import ModelLoadError
+from weights.formats import check_model_file
+
+WEIGHTS_HELP = ("the Keras model to export: a .keras model, a .weights.h5 (φ and classes from the training_info.json "
+                "beside it, or --phi and --num-classes) or the original EfficientPose's .h5")  # fmt: skip
+SCORE_THRESHOLD_HELP = ("the lowest score threshold the export can serve: the threshold of its NMS, in [0, 1] (default: "
+                        f"{EXPORT_SCORE_THRESHOLD}, or the model's when lower). Evaluate and inference apply their own "
+                        "--score-threshold, the training run's unless given, on top of it, as on Keras")  # fmt: skip
+# The model's settings where neither the command line nor training_info.json gives them: the file's own.
+MODEL_SETTINGS = {"phi": None, "num_classes": None, "input_size": None, "threads": None}
 
 
 def _parse_args(argv):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = cli.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
-    parser.add_argument("--weights", required=True,
-                        help="Keras model (.keras) or weights (.weights.h5, with --phi and --num-classes)")
+    cli.add_model_options(parser, WEIGHTS_HELP, score_threshold_help=SCORE_THRESHOLD_HELP,
+                          threads_help="CPU threads for the parity check (default: all cores)")  # fmt: skip
     parser.add_argument("--format", required=True, choices=FORMATS, dest="export_format",
                         help="saved_model: a TensorFlow SavedModel folder (free batch); tflite, onnx, openvino: one "
                              "batch-1 file (OpenVINO: .xml with its .bin), NMS in the graph")
@@ -63,35 +71,40 @@ def _parse_args(argv):
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing --output that is not a previous export of this format "
                              "(without it such an output is refused and left untouched)")
-    parser.add_argument("--phi", type=int, choices=range(8), metavar="{0..7}",
-                        help="φ, for weights files without training_info.json")
-    parser.add_argument("--num-classes", type=int, help="number of classes, for weights files")
-    parser.add_argument("--input-size", type=int, help="input side S, for weights files (default: φ's)")
-    parser.add_argument("--score-threshold", type=float,
-                        help="the lowest score threshold the export can serve: the threshold of its NMS (default: "
-                             f"{EXPORT_SCORE_THRESHOLD}, or the model's when lower). Evaluate and inference apply "
-                             "their own --score-threshold, the training run's unless given, on top of it, as on Keras")
     parser.add_argument("--no-verify", action="store_true", help="skip the parity check against Keras")
     parser.add_argument("--verify-image", help="image for the parity check (default: reproducible noise)")
-    parser.add_argument("--threads", type=int, help="CPU threads for the parity check")
     parser.add_argument("--precision", choices=PRECISIONS, default="f32",
                         help="f32 (default, every format); openvino only: bf16 (f32 weights, bf16 recorded as the "
                              "inference precision) or int8 (NNCF post-training quantisation on a dataset "
                              "subcommand's training images; the README's int8 section says what stays in float)")
-    parser.add_argument("--calibration-size", type=int, default=DEFAULT_CALIBRATION_SIZE,
+    parser.add_argument("--calibration-size", type=cli.positive_int, default=DEFAULT_CALIBRATION_SIZE,
                         help="int8: calibration images, spread evenly over the training split (default: "
                              f"{DEFAULT_CALIBRATION_SIZE}, or all when fewer)")
-    parser.add_argument("--max-accuracy-drop", type=float, metavar="POINTS",
+    parser.add_argument("--max-accuracy-drop", type=cli.non_negative_float, metavar="POINTS",
                         help="int8: NNCF's accuracy-aware quantisation; quantisers go back to float, those that "
                              "change the outputs most first, until the ADD(-S) of --validation-size training images "
                              "is at most POINTS below f32's (e.g. 2). Default: plain quantisation with the README's "
                              "float scopes")
-    parser.add_argument("--validation-size", type=int, default=DEFAULT_VALIDATION_SIZE,
+    parser.add_argument("--validation-size", type=cli.positive_int, default=DEFAULT_VALIDATION_SIZE,
                         help="--max-accuracy-drop: training images, spread evenly, that score each candidate "
                              "(default: %(default)s)")
     # Only int8 reads a dataset (its calibration images), so the subcommand is optional here.
     generators.add_dataset_subparsers(parser).required = False
     return parser.parse_args(argv)
+
+
+def _check_weights(args):
+    """``--weights`` is a complete Keras model file, and its training_info.json is valid: checked before TensorFlow.
+
+    Returns:
+        dict: φ, class count, input size and threads (``core.cli.resolve_settings``).
+    """
+    cli.check_keras_weights(args.weights, "export.py", "; export from the Keras weights it was made from, or use "
+                            "this file as it is (evaluate.py and inference.py read it)")  # fmt: skip
+    check_model_file(args.weights)  # complete, and what its name says
+    # The export's --score-threshold is its own NMS threshold, not the run's: not read from training_info.json.
+    settings, _ = cli.resolve_settings(args, cli.model_config(args.weights), MODEL_SETTINGS, verbose=args.verbose)
+    return settings
 
 
 def _checked_output(args):
@@ -153,8 +166,10 @@ def main(argv=None):
                                 args.max_accuracy_drop, args.validation_size)  # fmt: skip
     if problem:
         raise SystemExit(problem)
-    # Output and inputs are checked before the model is built: a refusal costs no time.
+    # Output, inputs and model file are checked before the model is built: a refusal costs no time.
     output = _checked_output(args)
+    cli.check_dataset_root(args)
+    settings = _check_weights(args)
     from runtime.export.common import ExportError
     from runtime.export.dispatch import export
     from runtime.export.verify import verify
@@ -162,8 +177,8 @@ def main(argv=None):
     from runtime.loading import export_training_info, load_keras_model
 
     try:
-        prediction_model = load_keras_model(args.weights, args.phi, args.num_classes, args.input_size,
-                                            args.score_threshold)  # fmt: skip
+        prediction_model = load_keras_model(args.weights, settings["phi"], settings["num_classes"],
+                                            settings["input_size"], args.score_threshold)  # fmt: skip
     except (ModelLoadError, FileNotFoundError) as error:
         raise SystemExit(f"--weights: {error}") from error
     run_threshold = get_score_threshold(prediction_model)
@@ -186,7 +201,7 @@ def main(argv=None):
     if args.no_verify:
         return 0
     try:
-        report = verify(prediction_model, output, args.export_format, args.threads, image=verify_image,
+        report = verify(prediction_model, output, args.export_format, settings["threads"], image=verify_image,
                         precision=args.precision, camera=verify_camera)
     except ExportError as error:
         print(f"export check FAILED: {error}", file=sys.stderr)

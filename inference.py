@@ -37,7 +37,7 @@ import json
 import os
 import sys
 
-from core import cli, outputs, run_config
+from core import cli, outputs
 
 cli.quiet_logs()
 
@@ -123,15 +123,15 @@ def print_summary(summary, backend):
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="See the module docstring (python -c 'import inference; help(inference)').")
+    parser = cli.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="See the module docstring (python -c 'import inference; help(inference)').")
     parser.add_argument("--debug", action="store_true", help=cli.DEBUG_HELP)
-    parser.add_argument("--weights", required=True,
-                        help=".keras, .weights.h5, SavedModel directory, .onnx or OpenVINO .xml")
+    cli.add_model_options(parser)
     parser.add_argument("--input", required=True, help="image folder, image, video file or camera index")
     camera = parser.add_mutually_exclusive_group()
-    camera.add_argument("--camera", help="intrinsics fx,fy,cx,cy of the (original) images")
+    camera.add_argument("--camera", help="intrinsics fx,fy,cx,cy of the (original) images (a value that starts "
+                                         "with '-' is written --camera=-286,...)")
     camera.add_argument("--camera-file", help="Linemod info.yml, BOP scene_camera.json or BOP camera.json")
     parser.add_argument("--models-info", help="models_info.yml/json: object ids, model boxes (default: training_info.json)")
     parser.add_argument("--output", default="inference_output",
@@ -139,24 +139,21 @@ def build_parser():
                              "is refused")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing --output folder whatever it holds")
-    parser.add_argument("--score-threshold", type=float,
-                        help=f"minimum detection score, the same on every backend (default: the training run's, else "
-                             f"{run_config.DEFAULT_SCORE_THRESHOLD}); an export refuses one below its own NMS threshold "
-                             "(export.py --score-threshold)")
-    parser.add_argument("--phi", type=int, choices=range(8), metavar="{0..7}",
-                        help="φ of a .weights.h5 file (default: training_info.json)")
-    parser.add_argument("--num-classes", type=int, help="classes of a .weights.h5 file (default: training_info.json)")
-    parser.add_argument("--input-size", type=int, help="input side of a .weights.h5 file (default: training_info.json)")
-    parser.add_argument("--translation-scale", type=float,
-                        help=f"dataset units per network depth unit (default: training_info.json, else {DEFAULT_TRANSLATION_SCALE:g})")
-    parser.add_argument("--threads", type=int, help="CPU threads of the runtime (default: all)")
+    parser.add_argument("--translation-scale", type=cli.positive_float,
+                        help=f"dataset units per network depth unit, > 0 (default: training_info.json, else "
+                             f"{DEFAULT_TRANSLATION_SCALE:g})")  # fmt: skip
     parser.add_argument("--openvino-precision", choices=("f32", "bf16"), default=None,
                         help="inference precision of an OpenVINO .xml model (default: the one export.py recorded in "
                              "it, f32 unless exported with --precision bf16): f32 matches Keras within 1e-3; bf16 is "
                              "faster on CPUs with AVX512-BF16/AMX, outside that parity")
-    parser.add_argument("--max-frames", type=int, help="stop a video or camera after this many frames")
+    parser.add_argument("--max-frames", type=cli.positive_int, help="stop a video or camera after this many frames")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return parser
+
+
+# Settings the loader decides where neither the command line nor training_info.json does (None).
+SETTING_DEFAULTS = {"phi": None, "num_classes": None, "input_size": None, "score_threshold": None, "threads": None,
+                    "translation_scale": DEFAULT_TRANSLATION_SCALE}  # fmt: skip
 
 
 def is_previous_output(path):
@@ -170,16 +167,24 @@ def is_previous_output(path):
 
 
 def _setup(args):
-    """The input, its cameras, the model's run configuration and catalog, checked before any work."""
-    from runtime import cameras, catalog, loading, video
+    """The input, its cameras, the model file, its run configuration and catalog, checked before
+    TensorFlow loads (a video or camera is opened and gives a frame)."""
+    from runtime import cameras, catalog, video
+    from weights.formats import check_model_file
 
     outputs.check_output(args.output, is_previous_output, args.overwrite)
     kind, source = video.resolve_source(args.input)
+    if args.max_frames is not None and kind == "images":
+        raise cameras.InferenceSetupError(f"--max-frames is for a video or camera; --input {args.input} is images")
     camera_source = cameras.camera_source(args.camera, args.camera_file)
     cameras.check_cameras(kind, source if kind == "images" else None, camera_source)
-    if not os.path.exists(args.weights):
-        raise cameras.InferenceSetupError(f"--weights {args.weights}: no such file or folder")
-    config = loading.read_run_config(args.weights)
+    video.check_source(kind, source)
+    cli.check_exists(args.weights)
+    model_kind = check_model_file(args.weights)
+    if args.openvino_precision and model_kind != "openvino":
+        raise cameras.InferenceSetupError(f"--openvino-precision is for an OpenVINO .xml model; --weights "
+                                          f"{args.weights} is not one")  # fmt: skip
+    config = cli.model_config(args.weights)
     return kind, source, camera_source, config, catalog.catalog_for(config, args.models_info)
 
 
@@ -193,7 +198,6 @@ def main(argv=None):
         SystemExit: setup errors (missing camera, unusable model, input or metadata), with a message.
     """
     args = build_parser().parse_args(argv)
-    import runtime
     from runtime.cameras import InferenceSetupError
     from runtime.video import InputStream
 
@@ -201,23 +205,24 @@ def main(argv=None):
         kind, source, cameras, config, catalog = _setup(args)
     except (InferenceSetupError, FileNotFoundError, ValueError) as error:
         raise SystemExit(f"inference.py: {error}") from error
-    threshold = args.score_threshold
-    if threshold is None and config is not None:
-        threshold = config.score_threshold
-    translation_scale = args.translation_scale or (config.translation_scale if config else DEFAULT_TRANSLATION_SCALE)
+    settings, _ = cli.resolve_settings(args, config, SETTING_DEFAULTS, verbose=args.verbose)
+    threshold = settings["score_threshold"]
+    from runtime.loading import load_predictor  # TensorFlow, after every cheap check
+    from runtime.predictors import ModelLoadError
+
     try:
-        predictor = runtime.load_predictor(args.weights, threads=args.threads, phi=args.phi,
-                                           num_classes=args.num_classes, input_size=args.input_size,
-                                           score_threshold=threshold, openvino_precision=args.openvino_precision)
-    except (runtime.ModelLoadError, FileNotFoundError) as error:
+        predictor = load_predictor(args.weights, threads=settings["threads"], phi=settings["phi"],
+                                   num_classes=settings["num_classes"], input_size=settings["input_size"],
+                                   score_threshold=threshold, openvino_precision=args.openvino_precision)
+    except (ModelLoadError, FileNotFoundError) as error:
         raise SystemExit(f"inference.py: --weights: {error}") from error
     # Written beside the target and moved into place when complete: a failed run keeps the old output.
     with outputs.atomic_output(args.output, is_previous_output, args.overwrite) as output_dir:
         os.makedirs(output_dir)
         try:
             with InputStream(kind, source, output_dir, ANNOTATED_DIR, args.max_frames) as stream:
-                summary = run(predictor, stream, cameras, catalog, output_dir, float(translation_scale), threshold,
-                              progress=not args.no_progress)  # fmt: skip
+                summary = run(predictor, stream, cameras, catalog, output_dir, float(settings["translation_scale"]),
+                              threshold, progress=not args.no_progress)  # fmt: skip
         except InferenceSetupError as error:
             raise SystemExit(f"inference.py: {error}") from error
     # The summary names the files where they are now, not where they were written.

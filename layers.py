@@ -49,16 +49,8 @@ def _check_input_size(input_size, layer):
 
 
 def recover_translation_ops(center_xy, tz, fx, fy, px, py):
-    """``keras.ops`` twin of ``core.geometry.recover_translation`` (paper eq. 4-5).
-
-    Args:
-        center_xy (Tensor): (..., 2) centre in pixels.
-        tz (Tensor): (...) depth.
-        fx, fy, px, py (Tensor | float): camera intrinsics, broadcastable to ``tz``.
-
-    Returns:
-        Tensor: (..., 3) translation in the unit of ``tz``.
-    """
+    """``keras.ops`` twin of ``core.geometry.recover_translation`` (paper eq. 4-5): the (..., 3)
+    translation from the (..., 2) centre in pixels, the (...) depth ``tz`` and the intrinsics."""
     center_xy = ops.convert_to_tensor(center_xy)
     tz, dtype = ops.expand_dims(ops.convert_to_tensor(tz, center_xy.dtype), -1), center_xy.dtype
     principal = ops.stack([ops.convert_to_tensor(px, dtype), ops.convert_to_tensor(py, dtype)], axis=-1)
@@ -300,26 +292,34 @@ class BatchNormalization(keras.layers.BatchNormalization):
 
     As Keras 2 (TensorFlow's fused batch norm), with which the original trained: the moving variance
     moves towards variance · n / (n − 1), n = values per channel in the batch; Keras 3 uses the
-    biased variance (docs/CONVENTIONS.md, Network numerics). Inference mode, the weights and the
-    config are keras' own, and so is the class name, so ``.weights.h5`` layer groups are unchanged.
+    biased variance (docs/CONVENTIONS.md, Network numerics). Inference mode, the weights, the config
+    and the class name are keras' own (``.weights.h5`` layer groups are unchanged). Training mode on
+    4-D float32 runs TensorFlow's fused kernel (keras.ops has none), whose gradient is one kernel, not
+    ~20 element-wise ops over the activation: a quarter of the CPU train step (docs/benchmarks.md).
     """
 
     def call(self, inputs, training=None, mask=None):
         if not (training and self.trainable) or mask is not None or self.renorm or self.synchronized:
             return super().call(inputs, training=training, mask=mask)
         x = ops.cast(inputs, keras.backend.result_type(inputs.dtype, "float32"))
-        rank = len(x.shape)
+        rank, scaled = len(x.shape), self.scale and self.center
         channel_axis = self.axis % rank
-        mean, variance = ops.moments(x, axes=[axis for axis in range(rank) if axis != channel_axis])
-        count = ops.cast(ops.size(x) // x.shape[channel_axis], x.dtype)
-        unbiased = variance * (count / ops.maximum(count - 1.0, 1.0))
+        if keras.backend.backend() == "tensorflow" and rank == 4 and channel_axis == 3 and x.dtype == "float32" and scaled:
+            empty = tf.zeros([0], "float32")
+            outputs, mean, unbiased, _, _, _ = tf.raw_ops.FusedBatchNormV3(  # returns the unbiased variance
+                x=x, scale=ops.cast(self.gamma, "float32"), offset=ops.cast(self.beta, "float32"), mean=empty,
+                variance=empty, epsilon=self.epsilon, exponential_avg_factor=1.0, data_format="NHWC", is_training=True)
+        else:
+            mean, variance = ops.moments(x, axes=[axis for axis in range(rank) if axis != channel_axis])
+            count = ops.cast(ops.size(x) // x.shape[channel_axis], x.dtype)
+            unbiased = variance * (count / ops.maximum(count - 1.0, 1.0))
+            gamma = ops.cast(self.gamma, x.dtype) if self.scale else None
+            beta = ops.cast(self.beta, x.dtype) if self.center else None
+            outputs = ops.batch_normalization(x, mean, variance, axis=channel_axis, offset=beta, scale=gamma,
+                                              epsilon=self.epsilon)  # fmt: skip
         momentum = self.momentum
         self.moving_mean.assign(ops.cast(self.moving_mean, x.dtype) * momentum + mean * (1.0 - momentum))
         self.moving_variance.assign(ops.cast(self.moving_variance, x.dtype) * momentum + unbiased * (1.0 - momentum))
-        gamma = ops.cast(self.gamma, x.dtype) if self.scale else None
-        beta = ops.cast(self.beta, x.dtype) if self.center else None
-        outputs = ops.batch_normalization(x, mean, variance, axis=channel_axis, offset=beta, scale=gamma,
-                                          epsilon=self.epsilon)  # fmt: skip
         return ops.cast(outputs, self.compute_dtype)
 
 

@@ -113,6 +113,7 @@ def build_backbone(image_input, backbone_name, weights=None):
             f"EfficientPose) or a keras {backbone_name.lower()}_notop.h5 file."
         ) from error
     _name_preprocessing_layers(backbone)
+    _fuse_batch_norms(backbone)
     if weights is None:
         _set_imagenet_normalization(backbone)
     names = [layer.name for layer in backbone.layers]
@@ -121,6 +122,13 @@ def build_backbone(image_input, backbone_name, weights=None):
         last = [name for name in names if name.startswith(f"block{group}")][-1]
         taps.append(backbone.get_layer(last).output)
     return taps, backbone
+
+
+def _fuse_batch_norms(backbone):
+    """keras.applications' batch norms as :class:`layers.BatchNormalization` (fused in training)."""
+    for layer in backbone.layers:
+        if type(layer) is keras.layers.BatchNormalization:
+            layer.__class__ = efficientpose_layers.BatchNormalization
 
 
 def _set_imagenet_normalization(backbone):
@@ -450,30 +458,24 @@ def build_EfficientPose(  # the original's public name
     whole_model_weights = weights is not None and is_whole_network_file(weights)
     backbone_weights = None if whole_model_weights else weights
 
-    # === Inputs ===
     image = keras.Input((size, size, 3), name="image")
     camera_parameters = keras.Input((6,), name="camera_parameters")
-
     # === Feature network ===
     backbone_features, backbone = build_backbone(image, parameters.backbone, backbone_weights)
     features = build_bifpn(backbone_features, parameters.bifpn_width, parameters.bifpn_depth, original_bifpn_outputs)
 
     # === Heads ===
-    classification, regression = build_class_box_subnets(
-        features, parameters.bifpn_width, parameters.subnet_depth, num_classes, num_anchors
-    )
+    classification, regression = build_class_box_subnets(features, parameters.bifpn_width, parameters.subnet_depth,
+                                                         num_classes, num_anchors)  # fmt: skip
     training_outputs = {"classification": classification, "regression": regression}
     detection_inputs = []
     if pose_heads:
         rotation = build_rotation_subnet(features, parameters, num_anchors, num_rotation_parameters)
         translation_raw = build_translation_subnet(features, parameters, num_anchors)
-        center_tz = efficientpose_layers.RegressTranslation((size, size), name="translation_regression")(
-            translation_raw
-        )
+        center_tz = efficientpose_layers.RegressTranslation((size, size), name="translation_regression")(translation_raw)
         translation = efficientpose_layers.CalculateTxTy(name="translation")([center_tz, camera_parameters])
-        training_outputs["transformation"] = keras.layers.Concatenate(axis=-1, name="transformation")(
-            [rotation, translation]
-        )
+        training_outputs["transformation"] = keras.layers.Concatenate(axis=-1, name="transformation")([rotation,
+                                                                                                    translation])
         detection_inputs = [rotation, translation]
 
     # === Models ===
@@ -483,9 +485,8 @@ def build_EfficientPose(  # the original's public name
     detections = efficientpose_layers.FilterDetections(
         score_threshold=score_threshold, pre_nms_top_k=pre_nms_top_k, name="filtered_detections"
     )([boxes, classification, *detection_inputs])
-    detections["boxes"] = efficientpose_layers.RescaleBoxes(name="original_boxes")(
-        [detections["boxes"], detections["labels"], camera_parameters]
-    )
+    detections["boxes"] = efficientpose_layers.RescaleBoxes(name="original_boxes")([detections["boxes"],
+                                                                                    detections["labels"], camera_parameters])
     prediction_model = keras.Model([image, camera_parameters], detections, name="efficientpose_prediction")
 
     _freeze(training_model, backbone, freeze_bn, freeze_backbone)

@@ -69,6 +69,7 @@ Command line::
 """
 
 import argparse
+import math
 import os
 import sys
 
@@ -110,8 +111,10 @@ def _camera_argument(text):
         values = [float(value) for value in text.split(",")]
     except ValueError:
         values = []
-    if len(values) != 4:
+    if len(values) != 4 or not all(math.isfinite(value) for value in values):
         raise argparse.ArgumentTypeError(f"--camera expects fx,fy,cx,cy (four numbers), got {text!r}")
+    if not (values[0] > 0 and values[1] > 0):
+        raise argparse.ArgumentTypeError(f"{text}: the focal lengths fx, fy must be positive (pixels)")
     return tuple(values)
 
 
@@ -143,45 +146,35 @@ def _add_dataset_options(parser):
         help="on-disk layout (default: bop with --models, linemod without)",
     )  # fmt: skip
     parser.add_argument(
-        "--num-objects", type=int, default=None,
+        "--num-objects", type=cli.number_in(1, MAX_OBJECTS, int), default=None,
         help="number of distinct procedural objects (default: 3; not with --models, see --object-ids)",
     )  # fmt: skip
-    parser.add_argument("--num-images", type=int, default=20, help="number of images (default: 20)")
+    parser.add_argument("--num-images", type=cli.positive_int, default=20, help="number of images (default: 20)")
     parser.add_argument(
-        "--seed", type=int, default=0, help="random seed; the same seed gives identical files (default: 0)"
+        "--seed", type=cli.seed, default=0, help="random seed; the same seed gives identical files (default: 0)"
     )
-    parser.add_argument(
-        "--train-fraction",
-        type=float,
-        default=0.15,
-        help="share of images in the training split (default: 0.15, as Linemod)",
-    )
-    parser.add_argument("--width", type=int, default=640, help="image width in pixels (default: 640)")
-    parser.add_argument("--height", type=int, default=480, help="image height in pixels (default: 480)")
+    parser.add_argument("--train-fraction", type=cli.probability, default=0.15,
+                        help="share of images in the training split, in [0, 1] (default: 0.15, as Linemod)")
+    parser.add_argument("--width", type=cli.positive_int, default=640, help="image width in pixels (default: 640)")
+    parser.add_argument("--height", type=cli.positive_int, default=480, help="image height in pixels (default: 480)")
     parser.add_argument(
         "--camera", type=_camera_argument, default=None,
         help="intrinsics fx,fy,cx,cy in pixels (default: Linemod's 572.4114,573.57043,325.2611,242.04899, scaled to --width/--height)",
     )  # fmt: skip
+    parser.add_argument("--instances-per-object", type=cli.positive_int, default=1,
+                        help="instances of each object per image; bop layout only (default: 1)")
+    parser.add_argument("--min-depth", type=cli.positive_float, default=600.0,
+                        help="nearest object depth in mm (default: 600)")
+    parser.add_argument("--max-depth", type=cli.positive_float, default=1200.0,
+                        help="farthest object depth in mm, at least --min-depth (default: 1200)")
     parser.add_argument(
-        "--instances-per-object",
-        type=int,
-        default=1,
-        help="instances of each object per image; bop layout only (default: 1)",
-    )
-    parser.add_argument("--min-depth", type=float, default=600.0, help="nearest object depth in mm (default: 600)")
-    parser.add_argument("--max-depth", type=float, default=1200.0, help="farthest object depth in mm (default: 1200)")
-    parser.add_argument(
-        "--occlusion", type=float, default=0.3,
+        "--occlusion", type=cli.probability, default=0.3,
         help="probability in [0, 1] of placing an object next to an earlier one, so that they overlap (default: 0.3)",
     )  # fmt: skip
+    parser.add_argument("--min-visible", type=cli.probability, default=0.5,
+                        help="minimum visible share of every object's silhouette, in [0, 1] (default: 0.5)")
     parser.add_argument(
-        "--min-visible",
-        type=float,
-        default=0.5,
-        help="minimum visible share of every object's silhouette (default: 0.5)",
-    )
-    parser.add_argument(
-        "--max-rotation-deg", type=float, default=None,
+        "--max-rotation-deg", type=cli.number_in(0, 180), default=None,
         help="rotations within this angle of a canonical view (upright, top visible) instead of uniform "
              "over all rotations (default: all rotations)",
     )  # fmt: skip
@@ -211,7 +204,7 @@ def _add_model_options(parser):
         help="uniform colour of models without vertex colours (default: 180,180,180)",
     )  # fmt: skip
     group.add_argument(
-        "--model-scale", type=float, default=1.0,
+        "--model-scale", type=cli.positive_float, default=1.0,
         help="factor on the model coordinates and diameters; 1000 turns a model in metres into mm (default: 1)",
     )  # fmt: skip
 
@@ -229,17 +222,17 @@ def _add_photo_options(parser):
              "camera, a wider ambient range and an intensity factor per image (default: standard)",
     )  # fmt: skip
     group.add_argument(
-        "--blur", type=float, default=0.0, metavar="SIGMA",
+        "--blur", type=cli.non_negative_float, default=0.0, metavar="SIGMA",
         help="Gaussian blur with a random sigma in [0, SIGMA] px per image (default: 0, none)",
     )  # fmt: skip
     group.add_argument(
-        "--noise", type=float, default=0.0, metavar="STD",
+        "--noise", type=cli.non_negative_float, default=0.0, metavar="STD",
         help="Gaussian sensor noise of this std in grey levels, 0-255 (default: 0, none)",
     )  # fmt: skip
 
 
 def parse_args(argv=None):
-    parser = argparse.ArgumentParser(
+    parser = cli.ArgumentParser(
         description="Render a synthetic 6D-pose dataset in the Linemod, Occlusion or BOP layout, from "
         "procedural objects or your own PLY models."
     )
@@ -248,6 +241,10 @@ def parse_args(argv=None):
     _add_photo_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     args = parser.parse_args(argv)
+    if args.min_depth > args.max_depth:
+        parser.error(f"--min-depth {args.min_depth:g} is beyond --max-depth {args.max_depth:g}")
+    if args.instances_per_object > 1 and (args.layout or ("bop" if args.models else "linemod")) != "bop":
+        parser.error("--instances-per-object above 1 needs --layout bop: the Linemod files cannot tell instances apart")
     if args.models is not None and args.num_objects is not None:
         parser.error("--num-objects is for procedural objects; with --models choose them with --object-ids")
     if args.models is None:

@@ -123,6 +123,10 @@ def anchors_for_shape(
 def compute_iou(boxes, anchors, dtype=np.float32, pixel_offset=0.0):
     """Intersection over union of every box with every anchor.
 
+    The project's one IoU: the anchor targets use it with ``pixel_offset=1.0``; box AP
+    (``eval.metrics``) and the detection matcher (``runtime.detections``) with the default 0 in
+    float64.
+
     Args:
         boxes (np.ndarray): (N, 4) x1, y1, x2, y2.
         anchors (np.ndarray): (A, 4) x1, y1, x2, y2.

@@ -25,9 +25,9 @@ import dataclasses
 import difflib
 import json
 import os
-import tempfile
 
 from core.config import DEFAULT_SCORE_THRESHOLD, DEFAULT_TRANSLATION_SCALE, PHI_PARAMETERS
+from core.outputs import write_json_atomic
 
 FILENAME = "training_info.json"
 VERSION = 2
@@ -164,18 +164,8 @@ class RunConfig:
         return data
 
     def write(self, path):
-        """Writes the version-2 JSON atomically (a temporary file renamed over ``path``)."""
-        folder = os.path.dirname(os.path.abspath(path))
-        descriptor, temporary = tempfile.mkstemp(dir=folder, prefix=".tmp_", suffix=".json")
-        try:
-            with os.fdopen(descriptor, "w", encoding="utf-8") as file:
-                json.dump(self.to_dict(), file, indent=2, sort_keys=True)
-            os.replace(temporary, path)
-        except BaseException:
-            if os.path.exists(temporary):
-                os.remove(temporary)
-            raise
-        return path
+        """Writes the version-2 JSON atomically (:func:`core.outputs.write_json_atomic`)."""
+        return write_json_atomic(path, self.to_dict())
 
     def replace(self, **changes):
         """A copy with ``changes`` applied (and checked)."""

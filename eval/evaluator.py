@@ -11,11 +11,13 @@ Two layers, so that the scoring can be tested without a network:
 Matching (documented here because it decides what counts as a miss): per image and per object
 label, detections of that label are taken in descending score order and each is paired with the
 still-unmatched ground-truth instance of the same label whose box overlaps it most (box IoU), ties
-and non-overlapping boxes going to the nearest box centre. With one instance per label (Linemod,
-Occlusion) this is exactly "the highest-scored detection of that label", as in the original
-EfficientPose evaluation. A ground-truth instance left without a detection is a miss and fails
-every accuracy metric; error statistics (translation, rotation, point distances) are taken over the
-matched instances only, so they are NaN for an object that was never detected.
+and non-overlapping boxes going to the nearest box centre; a detection whose box is not finite
+matches nothing. This is ``runtime.detections.match_detections``, the one matcher, which the export
+checks use too. With one instance per label (Linemod, Occlusion) this is exactly "the
+highest-scored detection of that label", as in the original EfficientPose evaluation. A
+ground-truth instance left without a detection is a miss and fails every accuracy metric; error
+statistics (translation, rotation, point distances) are taken over the matched instances only, so
+they are NaN for an object that was never detected.
 
 Example:
     >>> results = evaluate_predictions(predictions, ground_truths, objects)  # doctest: +SKIP
@@ -32,7 +34,7 @@ from tqdm import tqdm
 from core import drawing
 from core.geometry import axis_angle_to_matrix, cuboid_corners
 from eval import metrics
-from runtime.detections import kept_detections
+from runtime.detections import kept_detections, match_detections
 from runtime.prediction import (
     Frame,
     predict_frames,
@@ -114,43 +116,6 @@ def object_infos_from_reader(reader):
     return infos
 
 
-# --------------------------------------------------------------------------- matching
-
-
-def _box_centres(boxes):
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    return 0.5 * (boxes[:, :2] + boxes[:, 2:])
-
-
-def match_detections(detection_boxes, detection_scores, gt_boxes):
-    """Pairs the detections of one label in one image with its ground-truth instances.
-
-    Args:
-        detection_boxes (np.ndarray): (D, 4) x1, y1, x2, y2.
-        detection_scores (np.ndarray): (D,).
-        gt_boxes (np.ndarray): (G, 4).
-
-    Returns:
-        np.ndarray: (G,) int, the index of the matched detection per instance, -1 for a miss.
-    """
-    gt_boxes = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
-    detection_boxes = np.asarray(detection_boxes, dtype=np.float64).reshape(-1, 4)
-    assignment = np.full(len(gt_boxes), -1, dtype=np.int64)
-    if len(gt_boxes) == 0 or len(detection_boxes) == 0:
-        return assignment
-    gt_centres = _box_centres(gt_boxes)
-    for detection in np.argsort(-np.asarray(detection_scores, dtype=np.float64), kind="stable"):
-        free = np.flatnonzero(assignment < 0)
-        if len(free) == 0:
-            break
-        overlaps = metrics.box_iou(detection_boxes[detection], gt_boxes[free])
-        distances = np.linalg.norm(gt_centres[free] - _box_centres(detection_boxes[detection]), axis=1)
-        # lexsort: last key is primary -> highest IoU first, then the nearest centre.
-        best = free[np.lexsort((distances, -overlaps))[0]]
-        assignment[best] = detection
-    return assignment
-
-
 # --------------------------------------------------------------------------- per-instance errors
 
 
@@ -191,6 +156,21 @@ def _valid_detections(prediction):
     return kept_detections({name: value[None] for name, value in record.items()})
 
 
+def _assign_detections(detections, gt_labels, gt_boxes):
+    """(G,) int: per ground-truth instance, the row of its detection in ``detections``, -1 for a miss.
+
+    :func:`runtime.detections.match_detections` with the detections in descending score order
+    (ties keep their order), so a higher-scored detection chooses its instance first.
+    """
+    order = np.argsort(-detections["scores"], kind="stable")
+    ranked = {"labels": detections["labels"][order], "boxes": detections["boxes"][order]}
+    pairs, _ = match_detections(ranked, {"labels": gt_labels, "boxes": gt_boxes})
+    assignment = np.full(len(gt_labels), -1, dtype=np.int64)
+    for rank, instance in pairs:
+        assignment[instance] = order[rank]
+    return assignment
+
+
 def collect_instance_errors(predictions, ground_truths, objects):
     """Matches every image and returns the raw per-instance errors and per-label box detections.
 
@@ -217,20 +197,21 @@ def collect_instance_errors(predictions, ground_truths, objects):
         unknown = set(gt_labels.tolist()) - set(objects)
         if unknown:
             raise ValueError(f"ground truth of image {image_index}: labels {sorted(unknown)} have no object info")
+        gt_all_boxes = np.asarray(truth["bboxes"], dtype=np.float64).reshape(-1, 4)
+        assignment = _assign_detections(detections, gt_labels, gt_all_boxes)
         for label, info in objects.items():
             of_label = detections["labels"] == label
             in_gt = np.flatnonzero(gt_labels == label)
-            gt_boxes = np.asarray(truth["bboxes"], dtype=np.float64).reshape(-1, 4)[in_gt]
             box_detections[label].append((detections["boxes"][of_label], detections["scores"][of_label]))
-            box_ground_truths[label].append(gt_boxes)
-            assignment = match_detections(detections["boxes"][of_label], detections["scores"][of_label], gt_boxes)
-            for instance, detection in zip(in_gt, assignment):
+            box_ground_truths[label].append(gt_all_boxes[in_gt])
+            for instance in in_gt:
+                detection = assignment[instance]
                 if detection < 0:
                     instance_errors = _MISS
                 else:
                     instance_errors = _instance_errors(
-                        detections["rotations"][of_label][detection],
-                        detections["translations"][of_label][detection],
+                        detections["rotations"][detection],
+                        detections["translations"][detection],
                         np.asarray(truth["rotations"], dtype=np.float64).reshape(-1, 3)[instance],
                         np.asarray(truth["translations"], dtype=np.float64).reshape(-1, 3)[instance],
                         np.asarray(truth["camera_matrix"], dtype=np.float64),

@@ -12,6 +12,7 @@ Example:
 import numpy as np
 from scipy.spatial import cKDTree
 
+from core.anchors import compute_iou
 from core.geometry import check_rotation_matrix, project_points
 
 # ADD(-S) counts a pose as correct below 10 % of the model diameter (Hinterstoisser et al. 2012).
@@ -216,25 +217,6 @@ def voc_average_precision(recall, precision):
     return float(np.sum((recall[steps] - recall[steps - 1]) * envelope[steps]))
 
 
-def box_iou(box, boxes):
-    """IoU of one box with many, boxes as (x1, y1, x2, y2) in continuous pixel coordinates.
-
-    Args:
-        box (np.ndarray): (4,).
-        boxes (np.ndarray): (G, 4).
-
-    Returns:
-        np.ndarray: (G,) IoU values.
-    """
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    width = np.clip(np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0]), 0.0, None)
-    height = np.clip(np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1]), 0.0, None)
-    intersection = width * height
-    area = (box[2] - box[0]) * (box[3] - box[1])
-    areas = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-    return intersection / np.maximum(area + areas - intersection, np.finfo(np.float64).tiny)
-
-
 def box_average_precision(detections, ground_truths, iou_threshold=BOX_IOU_THRESHOLD):
     """VOC-style box average precision of one class over a set of images.
 
@@ -258,7 +240,7 @@ def box_average_precision(detections, ground_truths, iou_threshold=BOX_IOU_THRES
     num_ground_truths = sum(len(np.asarray(boxes).reshape(-1, 4)) for boxes in ground_truths)
     if num_ground_truths == 0:
         return 0.0
-    scores, true_positive = _match_detections(detections, ground_truths, iou_threshold)
+    scores, true_positive = _voc_true_positives(detections, ground_truths, iou_threshold)
     order = np.argsort(-scores, kind="stable")
     true_positives = np.cumsum(true_positive[order])
     false_positives = np.cumsum(~true_positive[order])
@@ -267,8 +249,14 @@ def box_average_precision(detections, ground_truths, iou_threshold=BOX_IOU_THRES
     return voc_average_precision(recall, precision)
 
 
-def _match_detections(detections, ground_truths, iou_threshold):
-    """Greedy per-image matching in descending score order -> (scores, is_true_positive)."""
+def _voc_true_positives(detections, ground_truths, iou_threshold):
+    """VOC's true-positive rule per image, in descending score order -> (scores, is_true_positive).
+
+    Not a pairing (that is ``runtime.detections.match_detections``): each detection looks at every
+    ground-truth box, matched or not, and is a true positive only when the best-overlapping one is
+    still free, as VOC and keras-retinanet count; a duplicate is a false positive even where it
+    overlaps another free box.
+    """
     all_scores, all_true_positive = [], []
     for image_index, ((boxes, scores), gt_boxes) in enumerate(zip(detections, ground_truths)):
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
@@ -277,12 +265,12 @@ def _match_detections(detections, ground_truths, iou_threshold):
             raise ValueError(f"detections[{image_index}]: {len(boxes)} boxes but {len(scores)} scores")
         gt_boxes = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
         matched = np.zeros(len(gt_boxes), dtype=bool)
+        overlaps = compute_iou(boxes, gt_boxes, dtype=np.float64)  # (D, G)
         for detection in np.argsort(-scores, kind="stable"):
             is_match = False
             if len(gt_boxes):
-                overlaps = box_iou(boxes[detection], gt_boxes)
-                best = int(np.argmax(overlaps))
-                is_match = overlaps[best] >= iou_threshold and not matched[best]
+                best = int(np.argmax(overlaps[detection]))
+                is_match = overlaps[detection, best] >= iou_threshold and not matched[best]
                 matched[best] |= is_match
             all_scores.append(scores[detection])
             all_true_positive.append(is_match)

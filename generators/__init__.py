@@ -12,6 +12,8 @@ Example:
 """
 import argparse
 
+from core import cli
+
 DATASET_TYPES = ("linemod", "occlusion", "bop")
 # Command-line options passed on to keras.utils.PyDataset when a command defines them.
 _PYDATASET_OPTIONS = {"workers": "workers", "multiprocessing": "use_multiprocessing", "max_queue_size": "max_queue_size"}
@@ -36,7 +38,7 @@ def add_dataset_subparsers(parser):
     subparsers.required = True
     linemod = subparsers.add_parser("linemod", help="Linemod_preprocessed, one object (data/NN)")
     linemod.add_argument("linemod_path", help="the Linemod_preprocessed folder")
-    linemod.add_argument("--object-id", type=int, required=True, help="Linemod object id, e.g. 8 for the driller")
+    linemod.add_argument("--object-id", type=cli.positive_int, required=True, help="Linemod object id, e.g. 8 for the driller")
     occlusion = subparsers.add_parser("occlusion", help="Occlusion-Linemod (Linemod_preprocessed/data/02), all objects")
     occlusion.add_argument("occlusion_path", help="the Linemod_preprocessed folder holding data/02")
     bop = subparsers.add_parser("bop", help="BOP layout (scene_gt.json, mask/, models_info.json)")
@@ -47,7 +49,7 @@ def add_dataset_subparsers(parser):
     bop.add_argument("--object-ids", type=_object_ids, default=None,
                      help="comma-separated BOP object ids to train or evaluate, in class order (default: every "
                           "object of models_info.json); instances of other objects are not read")
-    bop.add_argument("--min-visible-fraction", type=float, default=None,
+    bop.add_argument("--min-visible-fraction", type=cli.probability, default=None,
                      help="training split: skip instances with visib_fract (scene_gt_info.json) below this "
                           "(default: 0.1, BOP's rule that only instances at least 10%% visible are targets; the "
                           "test split keeps all, its BOP19 targets decide what counts)")
@@ -57,9 +59,12 @@ def add_dataset_subparsers(parser):
 def _object_ids(text):
     """``--object-ids 1,5,6`` -> [1, 5, 6]."""
     try:
-        return [int(value) for value in text.split(",") if value.strip()]
+        ids = [int(value) for value in text.split(",") if value.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not ids or min(ids) < 1 or len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError(f"expected distinct BOP object ids >= 1, got {text!r}")
+    return ids
 
 
 def create_generator(args, train=True, **kwargs):

@@ -6,7 +6,8 @@ Layout (as ``lmo_sample/bop`` and ``synthesize.py --layout bop``)::
     <split>/<scene>/rgb/IIIIII.png (or .jpg), <split>/<scene>/mask/IIIIII_KKKKKK.png,
     <split>/<scene>/scene_gt.json, scene_camera.json, [scene_gt_info.json, mask_visib/]
 
-The camera matrix is read per image from ``scene_camera.json``. Instance k of an image has the
+The scene files are read by the one BOP scene reader, ``generators.io.bop_scene``; the camera
+matrix comes per image from ``scene_camera.json``. Instance k of an image has the
 mask ``mask/{image:06d}_{k:06d}.png`` and keeps its own row, so several instances of one object
 stay apart. The box is taken from the full (amodal) ``mask``, not ``mask_visib``: the
 Linemod masks the original implementation trained on are full silhouettes too, and the full mask
@@ -29,13 +30,12 @@ from generators.files import (
     DatasetError,
     catalog_names,
     catalog_symmetric,
-    parse_camera_matrix,
     parse_pose,
-    read_json,
     read_mask,
     read_object_catalog,
     read_rgb,
 )
+from generators.io import bop_scene
 from generators.object_models import load_models_info
 
 # Split folders tried in order when none is given.
@@ -116,62 +116,35 @@ class BOPGenerator(Generator):
         )
 
     def _read_scene(self, scene_dir):
-        gt_path = os.path.join(scene_dir, "scene_gt.json")
-        camera_path = os.path.join(scene_dir, "scene_camera.json")
-        scene_gt, scene_camera = read_json(gt_path), read_json(camera_path)
-        if not isinstance(scene_gt, dict) or not isinstance(scene_camera, dict):
-            raise DatasetError(f"{scene_dir}: scene_gt.json and scene_camera.json must map image ids to entries")
-        visible = self._visible_fractions(scene_dir)
-        images = []
-        for key in sorted(scene_gt, key=_image_id(gt_path)):
-            image_id = _image_id(gt_path)(key)
-            record = self._read_image(scene_dir, gt_path, camera_path, scene_gt[key], scene_camera, key, image_id,
-                                      visible.get(key))  # fmt: skip
-            if record is not None:
-                images.append(record)
-        return images
+        """The annotated images of one scene folder, by image id (``generators.io.bop_scene`` reads the files)."""
+        gt_path = os.path.join(scene_dir, bop_scene.SCENE_GT_FILE)
+        scene = bop_scene.read_scene(scene_dir, with_info=self.min_visible_fraction > 0.0)
+        images = [self._read_image(scene_dir, gt_path, scene[im_id]) for im_id in sorted(scene)]
+        return [image for image in images if image is not None]
 
-    def _visible_fractions(self, scene_dir):
-        """image key -> list of ``visib_fract`` per instance; empty when not needed or not there."""
-        info_path = os.path.join(scene_dir, "scene_gt_info.json")
-        if self.min_visible_fraction <= 0.0 or not os.path.isfile(info_path):
-            return {}
-        fractions = {}
-        for key, entries in read_json(info_path).items():
-            try:
-                fractions[key] = [float(entry["visib_fract"]) for entry in entries]
-            except (KeyError, TypeError, ValueError):
-                raise DatasetError(f"{info_path}: image {key}: every instance needs a numeric 'visib_fract'") from None
-        return fractions
-
-    def _read_image(self, scene_dir, gt_path, camera_path, entries, scene_camera, key, image_id, visible=None):
-        if key not in scene_camera or not isinstance(scene_camera[key], dict) or "cam_K" not in scene_camera[key]:
-            raise DatasetError(f"{camera_path}: image {image_id}: missing field 'cam_K'")
-        camera_matrix = parse_camera_matrix(scene_camera[key]["cam_K"], camera_path, f"image {image_id}")
-        if not isinstance(entries, list):
-            raise DatasetError(f"{gt_path}: image {image_id}: expected a list of instances")
+    def _read_image(self, scene_dir, gt_path, image):
+        """One image's record: its camera and the instances of the chosen objects, visible enough."""
         instances = []
-        for instance, entry in enumerate(entries):
-            if not isinstance(entry, dict) or "obj_id" not in entry:
-                raise DatasetError(f"{gt_path}: image {image_id}, instance {instance}: missing field 'obj_id'")
-            object_id = int(entry["obj_id"])
-            if object_id not in self._models_info_ids:
-                raise DatasetError(f"{gt_path}: image {image_id}, instance {instance}: obj_id {object_id} has no "
-                                   f"entry in {self._models_info_path}")  # fmt: skip
-            if object_id not in self._object_id_to_label:
+        for instance, entry in enumerate(image.instances):
+            context = f"image {image.im_id}, instance {instance}"
+            if entry.obj_id not in self._models_info_ids:
+                raise DatasetError(f"{gt_path}: {context}: obj_id {entry.obj_id} has no entry in {self._models_info_path}")
+            if entry.obj_id not in self._object_id_to_label:
                 continue
-            if visible is not None and instance < len(visible) and visible[instance] < self.min_visible_fraction:
+            if image.visible_fractions is not None and image.visible_fractions[instance] < self.min_visible_fraction:
                 continue
-            rotation, translation = parse_pose(entry, gt_path, f"image {image_id}, instance {instance}")
-            mask_path = os.path.join(scene_dir, "mask", f"{image_id:06d}_{instance:06d}.png")
+            # The reader keeps the file's matrix; training checks it and takes the nearest rotation.
+            pose = {"cam_R_m2c": entry.rotation, "cam_t_m2c": entry.translation}
+            rotation, translation = parse_pose(pose, gt_path, context)
+            mask_path = os.path.join(scene_dir, "mask", f"{image.im_id:06d}_{instance:06d}.png")
             if not os.path.isfile(mask_path):
-                raise FileNotFoundError(f"mask not found: {mask_path} (image {image_id}, instance {instance} of {gt_path})")
-            instances.append((object_id, rotation, translation, mask_path))
+                raise FileNotFoundError(f"mask not found: {mask_path} ({context} of {gt_path})")
+            instances.append((entry.obj_id, rotation, translation, mask_path))
         if not instances:
             return None
         return {
-            "image_path": _find_image(scene_dir, image_id, gt_path),
-            "camera_matrix": camera_matrix,
+            "image_path": _find_image(scene_dir, image.im_id, gt_path),
+            "camera_matrix": image.camera.camera_matrix,
             "instances": instances,
         }
 
@@ -207,16 +180,6 @@ class BOPGenerator(Generator):
             "translations": np.array([instance[2] for instance in instances], dtype=np.float64).reshape(-1, 3),
             "mask_values": np.arange(len(instances), dtype=np.int64),
         }
-
-
-def _image_id(path):
-    def parse(key):
-        try:
-            return int(key)
-        except (TypeError, ValueError):
-            raise DatasetError(f"{path}: image id {key!r} is not an integer") from None
-
-    return parse
 
 
 def _find_image(scene_dir, image_id, gt_path):

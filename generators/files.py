@@ -97,6 +97,23 @@ def numeric_field(entry, key, length, path, context):
     return values
 
 
+def integer_field(entry, key, path, context):
+    """An integer ``entry[key]`` (``5``, ``5.0`` or ``"5"``), or a DatasetError naming it (``"one"``, 1.5, true)."""
+    if not isinstance(entry, dict) or key not in entry:
+        raise DatasetError(f"{path}: {context}: missing field '{key}'")
+    value = entry[key]
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(value, str):
+        try:
+            return int(value)
+        except ValueError:
+            pass
+    raise DatasetError(f"{path}: {context}: field '{key}' is not an integer ({value!r})")
+
+
 def parse_pose(entry, path, context, rotation_key="cam_R_m2c", translation_key="cam_t_m2c"):
     """Axis-angle rotation and translation from a Linemod/BOP ground-truth entry.
 

@@ -26,8 +26,8 @@ from generators.files import (
     DatasetError,
     catalog_names,
     catalog_symmetric,
+    integer_field,
     linemod_name,
-    parse_camera_matrix,
     parse_pose,
     read_mask,
     read_object_catalog,
@@ -35,6 +35,7 @@ from generators.files import (
     read_yaml,
     require_file,
 )
+from generators.io.cameras import read_camera_entries
 from generators.object_models import load_models_info
 
 SPLIT_FILES = {True: "train.txt", False: "test.txt"}
@@ -92,23 +93,14 @@ def parse_ground_truth(gt_path, gt, image_id, object_ids):
     if not isinstance(entries, list):
         raise DatasetError(f"{gt_path}: image {image_id}: expected a list of objects")
     poses = []
-    for entry in entries:
+    for index, entry in enumerate(entries):
         if not isinstance(entry, dict) or "obj_id" not in entry:
             raise DatasetError(f"{gt_path}: image {image_id}: an object lacks field 'obj_id'")
-        object_id = int(entry["obj_id"])
+        object_id = integer_field(entry, "obj_id", gt_path, f"image {image_id}, entry {index}")
         if object_id in object_ids:
             rotation, translation = parse_pose(entry, gt_path, f"image {image_id}, object {object_id}")
             poses.append((object_id, rotation, translation))
     return poses
-
-
-def parse_camera(info_path, info, image_id):
-    """The camera matrix of one image from a Linemod ``info.yml``."""
-    if not isinstance(info, dict) or not isinstance(info.get(image_id), dict):
-        raise DatasetError(f"{info_path}: no entry for image id {image_id}")
-    if "cam_K" not in info[image_id]:
-        raise DatasetError(f"{info_path}: image {image_id}: missing field 'cam_K'")
-    return parse_camera_matrix(info[image_id]["cam_K"], info_path, f"image {image_id}")
 
 
 class LinemodFolderGenerator(Generator):
@@ -124,14 +116,16 @@ class LinemodFolderGenerator(Generator):
         check_listed_files(folder, split_path, self.image_ids, ("rgb", self.mask_folder))
         gt_path, info_path = os.path.join(folder, "gt.yml"), os.path.join(folder, "info.yml")
         gt = read_yaml(gt_path) if gt is None else gt
-        info = read_yaml(info_path)
+        cameras = read_camera_entries(info_path)
         self._poses, self._cameras = [], []
         for image_id in self.image_ids:
             poses = parse_ground_truth(gt_path, gt, image_id, object_ids)
             if not poses:
                 raise DatasetError(f"{gt_path}: image {image_id} has no object with obj_id in {sorted(object_ids)}")
+            if image_id not in cameras:
+                raise DatasetError(f"{info_path}: no entry for image id {image_id}")
             self._poses.append(poses)
-            self._cameras.append(parse_camera(info_path, info, image_id))
+            self._cameras.append(cameras[image_id].camera_matrix)
 
     def size(self):
         return len(self.image_ids)

@@ -3,7 +3,7 @@
 - ``runtime.loading``: the one path from a model file (and its ``training_info.json``) to a model;
 - ``runtime.predictors``: one Predictor per exported backend, and the thread settings;
 - ``runtime.keras_predictors``: the Keras backend and the score threshold of a Keras model;
-- ``runtime.detections``: the detection filter, IoU, matching and the export parity checks;
+- ``runtime.detections``: the detection filter, the one matcher and the export parity checks;
 - ``runtime.metadata``: what an export records about itself (its NMS threshold, its precision);
 - ``runtime.export``: the exporters (SavedModel, ONNX, TFLite, OpenVINO) and int8 quantisation;
 - ``runtime.prediction``: the one prediction loop (images in, poses out, timed or not), with

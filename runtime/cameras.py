@@ -1,9 +1,9 @@
 """Camera intrinsics for inference: ``--camera fx,fy,cx,cy`` or a camera file, per image or for all.
 
-The one parser of the camera files a user hands to inference.py: a Linemod ``info.yml`` or a BOP
-``scene_camera.json`` (one ``cam_K`` per image id, read by ``generators.io.bop_scene``, matched by
-the number in the image's file name; for a video, by the frame index), or a BOP ``camera.json``
-(``fx``, ``fy``, ``cx``, ``cy``: one camera for every image).
+The camera files a user hands to inference.py: a Linemod ``info.yml`` or a BOP
+``scene_camera.json`` (one ``cam_K`` per image id, matched by the number in the image's file name;
+for a video, by the frame index), or a BOP ``camera.json`` (``fx``, ``fy``, ``cx``, ``cy``: one
+camera for every image). ``generators.io.cameras``, the one camera-file reader, reads them.
 
 Example:
     >>> source = CameraSource(single=parse_camera_argument("572.4,573.6,325.3,242.0"))
@@ -15,11 +15,7 @@ import re
 
 import numpy as np
 
-from generators.files import parse_camera_matrix, read_json, read_yaml
-from generators.io.bop_scene import parse_camera_entries
-
-# The fields of a single camera (BOP's camera.json).
-INTRINSICS_FIELDS = ("fx", "fy", "cx", "cy")
+from generators.io.cameras import read_camera_file
 
 
 class InferenceSetupError(ValueError):
@@ -96,19 +92,16 @@ def load_camera_file(path):
         CameraSource: per image id (info.yml, scene_camera.json) or a single camera (camera.json).
 
     Raises:
-        InferenceSetupError: no such file, or not a mapping.
-        generators.files.DatasetError: a malformed entry (the message names the file and image).
+        InferenceSetupError: no such file.
+        generators.files.DatasetError: an empty file, not a mapping, or a malformed entry (the
+            message names the file, the image and the field).
     """
     if not os.path.isfile(path):
         raise InferenceSetupError(f"--camera-file not found: {path}")
-    content = read_json(path) if path.lower().endswith(".json") else read_yaml(path)
-    if not isinstance(content, dict) or not content:
-        raise InferenceSetupError(f"{path}: expected a mapping (image id -> cam_K, or fx/fy/cx/cy)")
-    if set(INTRINSICS_FIELDS) <= set(content):
-        values = [content["fx"], 0.0, content["cx"], 0.0, content["fy"], content["cy"], 0.0, 0.0, 1.0]
-        return CameraSource(single=parse_camera_matrix(values, path, "camera"), source=path)
-    per_image = {im_id: camera.camera_matrix for im_id, camera in parse_camera_entries(content, path).items()}
-    return CameraSource(per_image=per_image, source=path)
+    single, per_image = read_camera_file(path)
+    if single is not None:
+        return CameraSource(single=single, source=path)
+    return CameraSource(per_image={im_id: camera.camera_matrix for im_id, camera in per_image.items()}, source=path)
 
 
 def camera_source(camera=None, camera_file=None):

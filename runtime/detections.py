@@ -1,4 +1,4 @@
-"""Detections after the NMS: the one filter, the one IoU, the one matcher, and the export parity checks.
+"""Detections after the NMS: the one filter, the one matcher, and the export parity checks.
 
 Every predictor returns padded detections (label -1, score -1 where there is none, as
 ``FilterDetections`` pads). :func:`kept_detections` is the filter that inference, the evaluator and
@@ -12,6 +12,8 @@ Example:
     >>> report = compare_outputs(keras_outputs, onnx_outputs, score_threshold=0.01)  # doctest: +SKIP
 """
 import numpy as np
+
+from core.anchors import compute_iou
 
 # Detections a threshold removes become padding, as FilterDetections pads: label -1, score -1.
 PADDING_LABEL = -1
@@ -93,49 +95,51 @@ def kept_detections(outputs, index=0, score_threshold=None):
     return {name: np.asarray(value[index])[keep] for name, value in outputs.items()}
 
 
-def iou(box, boxes):
-    """Intersection over union of one box with each of ``boxes`` (x1, y1, x2, y2).
-
-    Args:
-        box (np.ndarray): (4,).
-        boxes (np.ndarray): (N, 4).
-
-    Returns:
-        np.ndarray: (N,); 0 for boxes that do not overlap (and for empty ones).
-    """
-    top_left = np.maximum(box[:2], boxes[:, :2])
-    bottom_right = np.minimum(box[2:], boxes[:, 2:])
-    inter = np.prod(np.clip(bottom_right - top_left, 0.0, None), axis=1)
-    area = np.prod(box[2:] - box[:2]) + np.prod(boxes[:, 2:] - boxes[:, :2], axis=1) - inter
-    return inter / np.maximum(area, 1e-9)
+def _box_centres(boxes):
+    return 0.5 * (boxes[..., :2] + boxes[..., 2:])
 
 
 def match_detections(source, target, min_iou=0.0, one_to_one=True):
     """Pairs each detection of ``source`` with the detection of ``target`` of its label that fits it best.
 
-    The best fit overlaps most (:func:`iou`); among equal overlaps (boxes that do not overlap at
-    all) the nearest box (least summed corner distance) wins. Detections are taken in ``source``
-    order, so with ``one_to_one`` a higher-scored detection chooses first.
+    The one matcher: the evaluator pairs detections with ground truth through it, the export
+    checks an export's detections with Keras'. The best fit overlaps most (box IoU,
+    :func:`core.anchors.compute_iou`); among equal overlaps (boxes that do not overlap at all) the
+    nearest box centre wins, then the first row. Detections are taken in ``source`` order, so
+    with ``one_to_one`` and ``source`` sorted by score a higher-scored detection chooses first.
 
     Args:
-        source (dict[str, np.ndarray]): kept detections of one image (``boxes`` (N, 4), ``labels`` (N,)).
-        target (dict[str, np.ndarray]): the same for the other side (M rows).
-        min_iou (float): the least overlap of a pair; 0 accepts any detection of the label.
+        source (dict[str, np.ndarray]): detections of one image (``boxes`` (N, 4) x1, y1, x2, y2,
+            ``labels`` (N,)).
+        target (dict[str, np.ndarray]): the same for the other side (M rows), e.g. the ground truth.
+        min_iou (float): the least overlap of a pair; 0 accepts any detection of the label with a
+            finite box.
         one_to_one (bool): a target detection pairs with at most one source detection.
 
     Returns:
         tuple[list[tuple[int, int]], list[int]]: (source row, target row) pairs, and the source
         rows without a match.
+
+    Example:
+        >>> boxes = np.array([[0.0, 0.0, 10.0, 10.0]])
+        >>> match_detections({"labels": np.array([1]), "boxes": boxes}, {"labels": np.array([2, 1]),
+        ...                  "boxes": np.concatenate([boxes, boxes + 5])})
+        ([(0, 1)], [])
     """
-    free = np.ones(len(target["labels"]), bool)
+    target_labels = np.asarray(target["labels"]).reshape(-1)
+    target_boxes = np.asarray(target["boxes"], dtype=np.float64).reshape(-1, 4)
+    target_centres = _box_centres(target_boxes)
+    source_boxes = np.asarray(source["boxes"], dtype=np.float64).reshape(-1, 4)
+    free = np.ones(len(target_labels), bool)
     pairs, unmatched = [], []
-    for row, (label, box) in enumerate(zip(source["labels"], source["boxes"])):
-        candidates = np.flatnonzero((target["labels"] == label) & free)
+    for row, (label, box) in enumerate(zip(np.asarray(source["labels"]).reshape(-1), source_boxes)):
+        candidates = np.flatnonzero((target_labels == label) & free)
         if len(candidates):
-            overlaps = iou(box, target["boxes"][candidates])
-            distances = np.abs(target["boxes"][candidates] - box).sum(axis=1)
+            overlaps = compute_iou(box[None], target_boxes[candidates], dtype=np.float64)[0]
+            distances = np.linalg.norm(target_centres[candidates] - _box_centres(box), axis=1)
+            # lexsort: the last key is the primary one -> the largest IoU first, then the nearest centre.
             best = int(np.lexsort((distances, -overlaps))[0])
-            if overlaps[best] >= min_iou:
+            if overlaps[best] >= min_iou:  # a NaN box (a diverged model) overlaps nothing
                 pairs.append((row, int(candidates[best])))
                 free[candidates[best]] &= not one_to_one
                 continue

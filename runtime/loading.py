@@ -14,12 +14,15 @@ file it comes from:
 Settings a file does not hold (φ, class count, input size, score threshold) come from the command
 line, else the run configuration beside the file (:func:`read_run_config`), else the defaults.
 
+Every file is first checked by ``weights.formats.check_model_file`` (truncated, misnamed, missing
+its ``.bin`` or ``variables/``: a ``ModelFormatError`` that names the file). That check imports no
+TensorFlow, so a command can call it itself before this module (which imports Keras) loads.
+
 Example:
     >>> predictor = load_predictor("model.onnx", threads=2, score_threshold=0.3)  # doctest: +SKIP
     >>> prediction_model = load_keras_model("phi_0_best.weights.h5")  # doctest: +SKIP
 """
 import os
-import zipfile
 
 import keras
 
@@ -37,6 +40,7 @@ from runtime.predictors import (
     TFLitePredictor,
     configure_tensorflow_threads,
 )
+from weights.formats import check_model_file
 from weights.loading import WeightsUnavailableError
 from weights.original import (
     WeightsFormatError,
@@ -70,10 +74,8 @@ def backend_for_path(path):
     for suffix, backend in EXTENSION_BACKENDS:
         if lowered.endswith(suffix):
             return backend
-    raise ModelLoadError(
-        f"{path}: unknown model format (expected .keras, .weights.h5, a SavedModel directory, .onnx, "
-        ".xml or .tflite)"
-    )
+    check_model_file(path)  # an unknown extension: refused, with what the file is when its bytes say
+    raise ModelLoadError(f"{path}: unknown model format")
 
 
 def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_threshold=None, pose_heads=True):
@@ -95,10 +97,16 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
 
     Returns:
         keras.Model: the prediction model.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        weights.formats.ModelFormatError: truncated, misnamed (what it is, what to rename it to).
+        ModelLoadError: the file cannot be loaded as asked (φ, classes, layers named).
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"weights not found: {path}")
+    check_model_file(path)
     if path.lower().endswith(".keras"):
         loaded = _load_keras_archive(path)
         if _is_prediction_model(loaded):
@@ -109,8 +117,6 @@ def load_keras_model(path, phi=None, num_classes=None, input_size=None, score_th
 
 
 def _load_keras_archive(path):
-    if not zipfile.is_zipfile(path):
-        raise ModelLoadError(f"{path}: not a Keras archive (a .keras file is a zip; this one is truncated or corrupt)")
     try:
         return keras.saving.load_model(path, safe_mode=True, compile=False)
     except (ValueError, OSError, TypeError) as error:

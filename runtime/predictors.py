@@ -26,6 +26,7 @@ import numpy as np
 
 import runtime.metadata as metadata
 from runtime.detections import apply_score_threshold
+from weights.formats import ModelLoadError, check_model_file, kind_for_name
 
 INPUT_NAMES = ("image", "camera_parameters")
 OUTPUT_NAMES = ("boxes", "scores", "labels", "rotations", "translations")
@@ -35,8 +36,12 @@ BACKENDS = ("keras", "saved_model", "onnx", "openvino", "tflite")
 THRESHOLD_TOLERANCE = 1e-6
 
 
-class ModelLoadError(ValueError):
-    """A weights file or exported model cannot be used; the message names the file."""
+def _runtime_refusal(path, runtime_name, error, action="load"):
+    """A runtime's refusal of a file as one line that names the file (their messages span lines)."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    # OpenVINO prefixes the reason with the C++ source lines that raised it.
+    reasons = [line for line in lines if not line.startswith(("Exception from", "Check '"))] or lines
+    return ModelLoadError(f"{path}: {runtime_name} cannot {action} it: {' '.join(reasons)[:400] or type(error).__name__}")
 
 
 def configure_tensorflow_threads(threads):
@@ -183,10 +188,14 @@ class SavedModelPredictor(Predictor):
     backend = "saved_model"
 
     def __init__(self, path):
+        check_model_file(path, "saved_model")  # before TensorFlow loads
         import tensorflow as tf
 
         self._tf = tf
-        loaded = tf.saved_model.load(os.fspath(path))
+        try:
+            loaded = tf.saved_model.load(os.fspath(path))
+        except (OSError, ValueError, tf.errors.OpError) as error:
+            raise _runtime_refusal(path, "TensorFlow", error) from error
         if "serving_default" not in loaded.signatures:
             raise ModelLoadError(f"{path}: SavedModel has no 'serving_default' signature")
         self._loaded = loaded  # the signature needs its owner alive
@@ -218,6 +227,7 @@ class OnnxPredictor(Predictor):
             import onnxruntime
         except ImportError as error:
             raise ModelLoadError(f"{path}: needs onnxruntime (pip install '.[deploy]')") from error
+        check_model_file(path, "onnx")
         options = onnxruntime.SessionOptions()
         if threads:
             options.intra_op_num_threads = int(threads)
@@ -225,7 +235,12 @@ class OnnxPredictor(Predictor):
             # uses ``threads`` cores, as TensorFlow's and OpenVINO's settings do.
             options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
             options.inter_op_num_threads = 1
-        self._session = onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
+        try:
+            self._session = onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
+        except Exception as error:  # ONNX Runtime's errors share no base class but Exception
+            if type(error).__module__.startswith("onnxruntime"):
+                raise _runtime_refusal(path, "ONNX Runtime", error) from error
+            raise
         inputs = {node.name: node for node in self._session.get_inputs()}
         missing = [name for name in INPUT_NAMES if name not in inputs]
         if missing:
@@ -263,13 +278,22 @@ class OpenVinoPredictor(Predictor):
             import openvino
         except ImportError as error:
             raise ModelLoadError(f"{path}: needs openvino (pip install '.[deploy]')") from error
+        if kind_for_name(path) is not None:  # OpenVINO reads .onnx and .tflite files too: checked as such
+            check_model_file(path)
         core = openvino.Core()
-        model = core.read_model(os.fspath(path))
+        try:
+            model = core.read_model(os.fspath(path))
+        except RuntimeError as error:
+            raise _runtime_refusal(path, "OpenVINO", error) from error
         config = {"INFERENCE_PRECISION_HINT": precision or metadata.recorded_openvino_precision(model),
                   "PERFORMANCE_HINT": "LATENCY"}
         if threads:
             config["INFERENCE_NUM_THREADS"] = int(threads)
-        self._attach(core.compile_model(model, "CPU", config), path)
+        try:
+            compiled = core.compile_model(model, "CPU", config)
+        except RuntimeError as error:
+            raise _runtime_refusal(path, "OpenVINO", error, "compile") from error
+        self._attach(compiled, path)
         self.graph_score_threshold = metadata.openvino_threshold(model)
 
     @classmethod
@@ -332,10 +356,14 @@ class TFLitePredictor(Predictor):
     backend = "tflite"
 
     def __init__(self, path, threads=None):
+        check_model_file(path, "tflite")  # before TensorFlow loads
         import tensorflow as tf
 
         self._threads = int(threads) if threads else None
-        self._interpreter = tf.lite.Interpreter(model_path=os.fspath(path), num_threads=self._threads)
+        try:
+            self._interpreter = tf.lite.Interpreter(model_path=os.fspath(path), num_threads=self._threads)
+        except (ValueError, RuntimeError) as error:
+            raise _runtime_refusal(path, "TFLite", error) from error
         signatures = self._interpreter.get_signature_list()
         if "serving_default" not in signatures:
             raise ModelLoadError(f"{path}: TFLite model has no 'serving_default' signature (has {sorted(signatures)})")

@@ -10,10 +10,12 @@ Example:
     ...     for name, image_id, image_rgb, frame_index in stream.frames:
     ...         stream.sink.write(image_rgb, name)
 """
+import contextlib
 import os
 
 import cv2
 
+from core import cli
 from runtime.cameras import InferenceSetupError, image_id_from_name
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -67,6 +69,31 @@ def open_capture(kind, source):
     if not capture.isOpened():
         raise InferenceSetupError(f"--input {source}: cannot open {'camera' if kind == 'camera' else 'video'}")
     return capture
+
+
+def check_source(kind, source):
+    """Opens a video or camera, reads its first frame and lets it go: the check that runs before the model loads.
+
+    OpenCV's and FFmpeg's own complaints (``moov atom not found``, ``can't open camera by index``)
+    are kept off stderr unless ``--debug``: the setup error says what failed.
+
+    Raises:
+        InferenceSetupError: the source cannot be opened, or gives no frame.
+    """
+    if kind == "images":
+        return
+    with contextlib.nullcontext() if cli.debug_enabled() else cli.silenced_stderr():
+        capture = cv2.VideoCapture(source)
+        try:
+            opened = capture.isOpened()
+            read = opened and capture.read()[0]
+        finally:
+            capture.release()
+    what = "camera" if kind == "camera" else "video"
+    if not opened:
+        raise InferenceSetupError(f"--input {source}: cannot open {what}")
+    if not read:
+        raise InferenceSetupError(f"--input {source}: the {what} opens but gives no frame")
 
 
 class ImageFolderSink:

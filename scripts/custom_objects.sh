@@ -32,7 +32,7 @@ stage "2/6 look at what the network will be fed"
 
 stage "3/6 train"
 # shellcheck disable=SC2086  # TRAIN_SCALE is a list of options
-"$PY" train.py --recipe cpu-demo --seed 0 --snapshot-path "$SNAP" --tensorboard-dir "" $TRAIN_SCALE \
+"$PY" train.py --recipe cpu-demo --seed 0 --snapshot-path "$SNAP" --overwrite --tensorboard-dir "" $TRAIN_SCALE \
     bop "$DATA"
 WEIGHTS=$(ls "$SNAP"/phi_0_bop_best_*.weights.h5 2>/dev/null | head -n 1 || true)
 WEIGHTS="${WEIGHTS:-$SNAP/last.weights.h5}"

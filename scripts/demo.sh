@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # `make demo`: the main job on the embedded default data, from a fresh clone, on the CPU.
-# Synthesise an easy Occlusion-layout dataset, train φ=0 with the `cpu-demo` recipe inside a fixed
-# time budget (with evaluation), evaluate, run inference on the test images and export a SavedModel.
+# Synthesise an easy Occlusion-layout dataset, train φ=0 with the `cpu-demo` recipe (a fixed number
+# of steps, with evaluation), evaluate, run inference on the test images and export a SavedModel.
 # The evaluation also writes the BOP19 results file of the same test images: the dataset is
 # synthesised a second time in the BOP layout with the same seed, which gives identical images,
 # objects and poses (plus depth, for VSD), and scored with the BOP19 average recall.
@@ -10,6 +10,13 @@ PY="$1"; OUT="$2"
 DATA="$OUT/dataset"; SNAP="$OUT/snapshots"
 mkdir -p "$OUT"
 start=$(date +%s)
+# The same numbers on every machine: the demo trains for a fixed number of steps (never a time
+# budget), on 2 threads, with oneDNN's kernels capped at AVX2 (which every x86-64 CPU the demo
+# targets has), so that an AVX-512/AMX CPU runs the same arithmetic as an AVX2-only one.
+export TF_NUM_INTRAOP_THREADS="${TF_NUM_INTRAOP_THREADS:-2}" TF_NUM_INTEROP_THREADS="${TF_NUM_INTEROP_THREADS:-2}"
+export ONEDNN_MAX_CPU_ISA="${ONEDNN_MAX_CPU_ISA:-AVX2}"
+step_start=$start
+elapsed() { local now; now=$(date +%s); echo "   ($((now - step_start)) s)"; step_start=$now; }
 
 echo "== 1/5 synthesise the dataset"
 rm -rf "$DATA"
@@ -25,12 +32,14 @@ rm -rf "$BOP_DATA"
     --train-fraction 0.9 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
     --max-rotation-deg 20 --quiet
 
-echo "== 2/5 train φ=0 (recipe cpu-demo: at most 11 minutes of training)"
-"$PY" train.py --recipe cpu-demo --seed 0 --verbose 2 --snapshot-path "$SNAP" \
+elapsed
+echo "== 2/5 train φ=0 (recipe cpu-demo: 14 epochs of 25 steps, evaluated after each)"
+"$PY" train.py --recipe cpu-demo --seed 0 --verbose 2 --snapshot-path "$SNAP" --overwrite \
     --tensorboard-dir "$OUT/tensorboard" --validation-image-save-path "$OUT/validation_images" \
     occlusion "$DATA"
 WEIGHTS=$(ls "$SNAP"/phi_0_occlusion_best_*.weights.h5 | head -n 1)
 
+elapsed
 echo "== 3/5 evaluate"
 "$PY" evaluate.py --weights "$WEIGHTS" --no-progress --output "$OUT/evaluation.json" \
     --plot "$OUT/add_curve.png" occlusion "$DATA"
@@ -41,6 +50,7 @@ echo "== 3/5 evaluate"
 "$PY" evaluate.py --score-bop-results "$OUT/bop/efficientpose_datasetbop-test.csv" \
     bop "$BOP_DATA" --test-split test --output "$OUT/bop/scores.json"
 
+elapsed
 echo "== 4/5 inference on the test images"
 TEST_IMAGES="$OUT/test_images"
 rm -rf "$TEST_IMAGES"; mkdir -p "$TEST_IMAGES"
@@ -49,9 +59,10 @@ while read -r id; do cp "$DATA/data/02/rgb/$id.png" "$TEST_IMAGES/"; done < "$DA
     --camera-file "$DATA/data/02/info.yml" --models-info "$DATA/models/models_info.yml" \
     --output "$OUT/inference" --no-progress
 
+elapsed
 echo "== 5/5 export a SavedModel"
 "$PY" export.py --weights "$WEIGHTS" --format saved_model --output "$OUT/saved_model"
-
+elapsed
 end=$(date +%s)
 cat <<SUMMARY
 

@@ -1,5 +1,6 @@
 """The dataset driver: objects, camera, splits, one :class:`Synthesizer` per output folder."""
 
+import numbers
 import pathlib
 
 import numpy as np
@@ -120,6 +121,8 @@ class Synthesizer:
         if layout is None:
             layout = "bop" if models_dir is not None else "linemod"
         _check_photo_options(lighting, blur, noise, model_scale)
+        if not all(isinstance(side, numbers.Integral) and side >= 1 for side in (width, height)):
+            raise ValueError(f"width and height must be whole numbers of pixels >= 1, got {width!r}, {height!r}")
         _check_arguments(
             layout,
             num_images,

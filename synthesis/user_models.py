@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from generators.object_models import load_models_info, load_ply
+from generators.object_models import load_models_info, load_ply, model_diameter
 from synthesis.meshes import Mesh, SyntheticObject, mask_value_for
 
 MODELS_INFO_FILES = ("models_info.json", "models_info.yml", "models_info.yaml")
@@ -29,6 +29,13 @@ SYMMETRY_FIELDS = ("symmetries_discrete", "symmetries_continuous")
 DEFAULT_OBJECT_COLOR = (180, 180, 180)
 # Linemod, BOP and the readers work in mm: a diameter below 1 is a model in metres.
 METRES_DIAMETER_LIMIT = 1.0
+# Above 10 m a model is in a smaller unit than mm (micrometres, 0.1 mm), or not an object to render.
+HUGE_DIAMETER_MM = 10_000.0
+# The mesh's own extent and the models_info diameter: beyond this ratio they are in different units
+# (10 for cm, 25.4 for inches, 1000 for m or µm); beyond the warning ratio the diameter is suspect
+# (a bounding-box diagonal is at most √3 times the diameter).
+UNIT_MISMATCH_RATIO = 5.0
+SUSPECT_DIAMETER_RATIO = 2.0
 # A bounding sphere of the model, projected at its centre depth, must fit the image minus the
 # border that placement keeps (scenes.VIEW_MARGIN_PX on both sides, plus the last pixel).
 FIT_MARGIN_PX = 5
@@ -108,6 +115,28 @@ def _checked_mesh(path, model, object_color, model_scale):
     return Mesh(points * model_scale, faces, colors, normals)
 
 
+def _check_extent(path, info_path, object_id, extent, diameter):
+    """The mesh's own extent agrees with the models_info diameter (both after ``--model-scale``).
+
+    Raises:
+        ModelInputError: they differ by more than :data:`UNIT_MISMATCH_RATIO` (different units).
+    """
+    if not (extent > 0 and diameter > 0):
+        return
+    ratio = extent / diameter
+    factor = max(ratio, 1 / ratio)
+    if factor <= SUSPECT_DIAMETER_RATIO:
+        return
+    detail = (f"{path}: its vertices span {extent:.6g} (the mesh's diameter), but {info_path} gives object "
+              f"{object_id} diameter {diameter:.6g} mm: {factor:.0f} times {'larger' if ratio > 1 else 'smaller'}")
+    if factor <= UNIT_MISMATCH_RATIO:
+        print(f"warning: {detail}; the ADD(-S) threshold (a tenth of the diameter) follows the file's", file=sys.stderr)
+        return
+    raise ModelInputError(f"{detail}, so the two are in different units (a PLY in micrometres is 1000 times its "
+                          "size in mm). Write both in mm, or both in the PLY's unit and pass --model-scale to convert "
+                          "them to mm (e.g. --model-scale 0.001 for micrometres)")  # fmt: skip
+
+
 def _symmetry(object_id, entry, symmetric_ids):
     """(symmetric, BOP symmetry fields or None) of one object."""
     fields = {key: entry[key] for key in SYMMETRY_FIELDS if entry.get(key)}
@@ -151,6 +180,7 @@ def load_user_objects(models_dir, object_ids=None, symmetric_ids=None, object_co
         path = model_path(models_dir, object_id, info_path)
         mesh = _checked_mesh(path, load_ply(path), object_color, model_scale)
         diameter = info[object_id]["diameter"] * model_scale
+        _check_extent(path, info_path, object_id, model_diameter(mesh.points), diameter)
         if diameter < METRES_DIAMETER_LIMIT:
             print(
                 f"warning: {path}: diameter {diameter:g} < {METRES_DIAMETER_LIMIT:g}: the model is probably in "
@@ -182,6 +212,13 @@ def check_models_fit(objects, camera_matrix, width, height, depth_range):
         ModelInputError: names the model, its diameter and the depths at which it would fit.
     """
     for obj in objects:
+        if obj.diameter > HUGE_DIAMETER_MM:
+            scale = 10.0 ** -np.ceil(np.log10(obj.diameter / HUGE_DIAMETER_MM * 10))
+            raise ModelInputError(
+                f"{obj.source or obj.name}: diameter {obj.diameter:.6g} mm ({obj.diameter / 1000:.3g} m) is huge for an "
+                f"object: the model is probably in a unit smaller than mm (micrometres?); --model-scale {scale:g} "
+                f"makes it {obj.diameter * scale:.4g} mm"
+            )  # fmt: skip
         needed = fitting_depth(obj.diameter, camera_matrix, width, height)
         if needed > depth_range[1]:
             raise ModelInputError(

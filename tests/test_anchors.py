@@ -176,3 +176,14 @@ def test_decoding_targets_recovers_ground_truth():
     iou = anchor_lib.compute_iou(boxes, anchors[positive], np.float64, 1.0)[owner, np.arange(len(positive))]
     best = np.argmax(anchor_lib.compute_iou(boxes, anchors, np.float64, 1.0), axis=1)
     assert np.all((iou >= 0.5) | np.isin(positive, best))
+
+
+def test_iou_of_box_ap_and_matching_by_hand():
+    """pixel_offset 0, as eval.metrics and runtime.detections use it: continuous coordinates, on paper."""
+    others = [[0, 0, 10, 10], [5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 5, 5], [3, 3, 3, 3], [10, 0, 20, 10], [2, 4, 6, 12]]
+    # Same box: 1; half-shifted: 50 / (100 + 100 - 50); disjoint: 0; inside: 25 / 100; empty: 0;
+    # touching edges: 0; partial: 4 x 6 = 24 over 100 + 32 - 24 = 108.
+    expected = [1.0, 1.0 / 3.0, 0.0, 0.25, 0.0, 0.0, 24.0 / 108.0]
+    np.testing.assert_allclose(anchor_lib.compute_iou([[0, 0, 10, 10]], others, np.float64)[0], expected, atol=1e-12)
+    # Two empty boxes at the same place overlap nothing (0, not NaN).
+    assert anchor_lib.compute_iou([[3, 3, 3, 3]], [[3, 3, 3, 3]], np.float64)[0, 0] == 0.0

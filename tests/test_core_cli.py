@@ -79,3 +79,128 @@ def test_run_turns_user_errors_into_one_line_and_interrupts_into_130(capsys):
     assert _exit_code(bug) == 1
     assert "unexpected error (a bug" in capsys.readouterr().err
     assert _exit_code(lambda argv: 3) == 3
+
+
+def test_an_interrupt_wrapped_by_a_c_extension_still_exits_130(capsys):
+    """Ctrl-C during TensorFlow's graph tracing surfaces as a SystemError caused by the KeyboardInterrupt."""
+
+    def traced(argv):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise SystemError("<built-in function TFE_Py_Execute> returned a result with an exception set") from interrupt
+
+    assert _exit_code(traced) == 130
+    err = capsys.readouterr().err
+    assert "tool: interrupted" in err and "Traceback" not in err and "SystemError" not in err
+
+    def deeper(argv):  # the interrupt two links down, as the implicit context of a handler's error
+        try:
+            traced(argv)
+        except SystemError:
+            raise RuntimeError("while tracing") from None
+
+    assert _exit_code(deeper) == 130  # `from None` hides the context in tracebacks but keeps __context__
+
+    def unrelated(argv):
+        try:
+            raise ValueError("bad value")
+        except ValueError as error:
+            raise SystemError("wrapped") from error
+
+    assert _exit_code(unrelated) == 1
+    assert "unexpected error (a bug" in capsys.readouterr().err
+
+
+# --- the shared types, the parser's hint, the model options on a subcommand, the early checks -------------
+
+
+def test_input_size_is_a_multiple_of_the_coarsest_stride_and_the_other_types_name_their_range():
+    from core.anchors import ANCHOR_STRIDES
+
+    assert cli.INPUT_SIZE_MULTIPLE == max(ANCHOR_STRIDES) == 128
+    assert [cli.input_size(text) for text in ("128", "512", "640")] == [128, 512, 640]
+    for text, hint in (("100", "e.g. 128"), ("300", "e.g. 256 or 384"), ("0", "e.g. 128"), ("-256", "e.g. 128")):
+        with pytest.raises(argparse.ArgumentTypeError, match=f"{text} is not a positive multiple of 128.*{hint}$"):
+            cli.input_size(text)
+    degrees = cli.number_in(0, 180)
+    assert degrees("180") == 180.0 and degrees("0") == 0.0
+    with pytest.raises(argparse.ArgumentTypeError, match=r"^180.5 is not in \[0, 180\]$"):
+        degrees("180.5")
+    assert cli.non_negative_float("0") == 0.0
+    for text in ("-1", "inf", "nan"):
+        with pytest.raises(argparse.ArgumentTypeError, match="must be 0 or a positive number"):
+            cli.non_negative_float(text)
+    assert cli.seed("4294967295") == 2**32 - 1
+    with pytest.raises(argparse.ArgumentTypeError, match=r"-1 is not in \[0, 4294967295\]"):
+        cli.seed("-1")
+
+
+def test_a_value_starting_with_a_dash_gets_the_equals_hint_on_the_parser_and_its_subcommands(capsys):
+    parser = cli.ArgumentParser(prog="tool")
+    parser.add_argument("--camera")
+    parser.add_argument("--threads", type=cli.thread_count)
+    sub = parser.add_subparsers(dest="dataset").add_parser("linemod")
+    sub.add_argument("--object-id", type=int)
+    for argv, message in (
+        (["--camera", "-286,1,1,1"], ("tool: error: argument --camera: -286,1,1,1 starts with '-' and reads as an "
+                                     "option: write --camera=-286,1,1,1")),
+        (["linemod", "--object-id", "-1e3"], ("argument --object-id: -1e3 starts with '-' and reads as an option: "
+                                             "write --object-id=-1e3")),
+        (["--threads", "-2"], "argument --threads: -2 threads"),  # a plain negative number is a value: its range error
+        (["--camera"], "argument --camera: expected one argument"),  # nothing follows: argparse's own message
+    ):
+        with pytest.raises(SystemExit):
+            parser.parse_args(argv)
+        assert message in capsys.readouterr().err, argv
+    assert parser.parse_args(["--camera=-286,1,1,1"]).camera == "-286,1,1,1"
+
+
+def test_model_options_repeated_on_a_subcommand_keep_what_came_before_it():
+    parser = cli.ArgumentParser()
+    cli.add_model_options(parser, include=("weights", "phi", "input_size"), required_weights=False)
+    sub = parser.add_subparsers(dest="dataset").add_parser("occlusion")
+    cli.add_model_options(sub, include=("weights", "phi", "input_size"), repeated=True)
+    before = parser.parse_args(["--phi", "2", "--input-size", "256", "occlusion"])
+    after = parser.parse_args(["occlusion", "--phi", "3", "--verbose"])
+    assert (before.phi, before.input_size, before.verbose) == (2, 256, False)
+    assert (after.phi, after.input_size, after.verbose) == (3, None, True)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["occlusion", "--input-size", "200"])
+
+
+def test_model_config_and_resolve_settings_read_the_file_beside_the_model(tmp_path, capsys):
+    from core import run_config
+
+    weights = tmp_path / "m.weights.h5"
+    assert cli.model_config(str(weights)) is None and cli.model_config(None) is None
+    run_config.RunConfig(phi=1, input_size=256, num_classes=3, score_threshold=0.25).write(tmp_path / "training_info.json")
+    config = cli.model_config(str(weights))
+    args = argparse.Namespace(phi=None, num_classes=5, input_size=None, score_threshold=None, threads=None)
+    values, sources = cli.resolve_settings(args, config, {"phi": 0, "num_classes": 8, "input_size": None,
+                                                           "score_threshold": None, "threads": None}, verbose=True)
+    assert values == {"phi": 1, "num_classes": 5, "input_size": 256, "score_threshold": 0.25, "threads": None}
+    assert sources["phi"] == "training_info.json" and sources["num_classes"] == "command line"
+    assert sources["threads"] == "default"
+    printed = capsys.readouterr().out
+    assert f"  phi: 1 ({tmp_path / 'training_info.json'})" in printed and "  num-classes: 5 (command line)" in printed
+    (tmp_path / "training_info.json").write_text('{"phi": "one", "num_classes": 3}')
+    with pytest.raises(ValueError, match=r"--weights .*m.weights.h5: .*training_info.json: phi = 'one'; expected an integer"):
+        cli.model_config(str(weights))
+
+
+def test_cheap_path_checks_name_the_option(tmp_path):
+    weights = tmp_path / "m.weights.h5"
+    with pytest.raises(FileNotFoundError, match=f"^--weights {weights}: no such file or folder$"):
+        cli.check_exists(str(weights))
+    weights.write_bytes(b"")
+    cli.check_keras_weights(str(weights), "export.py")  # a Keras name: its bytes are weights.formats' to check
+    (tmp_path / "model.onnx").write_bytes(b"")
+    (tmp_path / "saved").mkdir()
+    for path, what in ((tmp_path / "model.onnx", "an ONNX model"), (tmp_path / "saved", "a SavedModel folder")):
+        with pytest.raises(ValueError, match=f"--weights {path}: export.py takes Keras weights .* not {what}; do X$"):
+            cli.check_keras_weights(str(path), "export.py", "; do X")
+    cli.check_dataset_root(argparse.Namespace(dataset_type="occlusion", occlusion_path=str(tmp_path)))
+    with pytest.raises(FileNotFoundError, match=f"^occlusion {tmp_path / 'absent'}: no such file or folder$"):
+        cli.check_dataset_root(argparse.Namespace(dataset_type="occlusion", occlusion_path=str(tmp_path / "absent")))
+    cli.check_dataset_root(argparse.Namespace())  # a command without a dataset subcommand

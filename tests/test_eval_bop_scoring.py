@@ -252,6 +252,7 @@ def test_bop_results_of_a_perfect_model_round_trip_to_ar_one(synthetic, tmp_path
                           color_augmentation=False, shuffle=False)  # fmt: skip
     model = _GroundTruthModel(reader, 128)
     monkeypatch.setattr(evaluate, "load_prediction_model", lambda *args, **kwargs: model)
+    monkeypatch.setattr(evaluate, "check_model_file", lambda path, expected=None: "hdf5")  # the weights are a stand-in
     weights = tmp_path / "fake.weights.h5"
     weights.write_bytes(b"")
     out_dir = tmp_path / "results"
@@ -278,6 +279,7 @@ def test_bop_results_predict_only_the_target_images(synthetic, tmp_path, monkeyp
     reader = BOPGenerator(str(root), train=False, split="test", input_size=128, six_dof_augmentation=False,
                           color_augmentation=False, shuffle=False)  # fmt: skip
     monkeypatch.setattr(evaluate, "load_prediction_model", lambda *args, **kwargs: _GroundTruthModel(reader, 128))
+    monkeypatch.setattr(evaluate, "check_model_file", lambda path, expected=None: "hdf5")  # the weights are a stand-in
     weights = tmp_path / "fake.weights.h5"
     weights.write_bytes(b"")
     first = min(BopSplit(root, "test").images)

@@ -152,15 +152,35 @@ def test_symmetric_object_uses_adds():
     assert summary[evaluator.ROTATION_MEAN_KEY] == pytest.approx(180.0, abs=1e-4)
 
 
-def test_multi_instance_matching_follows_box_overlap():
-    boxes = np.array([[0.0, 0.0, 10.0, 10.0], [100.0, 100.0, 120.0, 120.0]])
-    # Detections listed in the other order, the better-scored one overlapping the second instance.
-    detections = np.array([[101.0, 99.0, 121.0, 119.0], [1.0, 0.0, 11.0, 10.0]])
-    assignment = evaluator.match_detections(detections, np.array([0.9, 0.8]), boxes)
-    np.testing.assert_array_equal(assignment, [1, 0])
-    # With no overlap at all the nearest box centre wins.
-    far = np.array([[30.0, 30.0, 40.0, 40.0]])
-    np.testing.assert_array_equal(evaluator.match_detections(far, np.array([0.5]), boxes), [0, -1])
+def _two_instances_of_one_object(detection_boxes, detection_scores, depth_offsets):
+    """Two instances of object 0 (boxes and depths by hand); detections differing only in depth."""
+    truth = {
+        "labels": np.array([0, 0]), "bboxes": np.array([[0.0, 0.0, 10.0, 10.0], [100.0, 100.0, 120.0, 120.0]]),
+        "rotations": np.zeros((2, 3)), "translations": np.array([[0.0, 0.0, 1000.0], [0.0, 0.0, 2000.0]]),
+        "camera_matrix": K,
+    }  # fmt: skip
+    count = len(detection_scores)
+    prediction = {
+        "boxes": np.asarray(detection_boxes, dtype=np.float64), "scores": np.asarray(detection_scores, dtype=np.float64),
+        "labels": np.zeros(count, dtype=np.int64), "rotations": np.zeros((count, 3)),
+        "translations": np.array([[0.0, 0.0, 1000.0 + offset] for offset in depth_offsets]),
+    }  # fmt: skip
+    errors, _, _ = evaluator.collect_instance_errors([prediction], [truth], _objects())
+    return errors[0]
+
+
+def test_multi_instance_matching_follows_score_then_box_overlap():
+    # Listed lower score first: both overlap instance 0 (IoU 0.82 and 1); the better-scored exact
+    # box (3 mm deeper) takes it, the other is left the disjoint instance 1 (1000 mm off, minus 7).
+    errors = _two_instances_of_one_object([[1.0, 0.0, 11.0, 10.0], [0.0, 0.0, 10.0, 10.0]], [0.5, 0.9], [7.0, 3.0])
+    np.testing.assert_allclose(errors["te"], [3.0, 993.0])
+    assert errors["detected"].tolist() == [True, True]
+    # One detection overlapping instance 1 only: instance 0 is a miss (inf errors).
+    errors = _two_instances_of_one_object([[101.0, 99.0, 121.0, 119.0]], [0.9], [1000.0])
+    assert errors["detected"].tolist() == [False, True] and errors["te"].tolist() == [np.inf, 0.0]
+    # With no overlap at all the nearest box centre wins: (35, 35) is nearer (5, 5) than (110, 110).
+    errors = _two_instances_of_one_object([[30.0, 30.0, 40.0, 40.0]], [0.5], [0.0])
+    assert errors["detected"].tolist() == [True, False] and errors["te"].tolist() == [0.0, np.inf]
 
 
 def test_non_finite_prediction_is_a_failure_not_a_crash():

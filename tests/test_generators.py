@@ -369,6 +369,28 @@ def test_malformed_yaml(linemod_copy):
         LinemodGenerator(linemod_copy, 1, input_size=INPUT_SIZE)
 
 
+def test_obj_id_that_is_not_an_integer_is_named(linemod_copy):
+    folder = linemod_copy / "data" / "01"
+    _edit_gt(folder, lambda entry: entry.__setitem__("obj_id", "one"))
+    with pytest.raises(DatasetError, match=rf"gt\.yml: image {_first_train_id(folder)}, entry 0: field 'obj_id' is not "
+                                           r"an integer \('one'\)"):  # fmt: skip
+        LinemodGenerator(linemod_copy, 1, input_size=INPUT_SIZE)
+
+
+def test_info_yml_camera_errors_name_the_file_and_image(linemod_copy):
+    folder = linemod_copy / "data" / "01"
+    info = yaml.safe_load((folder / "info.yml").read_text())
+    listed = _first_train_id(folder)
+    # A broken entry is an error even for an image the split does not list: the file is read whole.
+    (folder / "info.yml").write_text(yaml.safe_dump({**info, 9999: {"cam_K": [572.4, 0, 325.3]}}))
+    with pytest.raises(DatasetError, match=r"info\.yml: image 9999: field 'cam_K' has 3 values, expected 9"):
+        LinemodGenerator(linemod_copy, 1, input_size=INPUT_SIZE)
+    del info[listed]
+    (folder / "info.yml").write_text(yaml.safe_dump(info))
+    with pytest.raises(DatasetError, match=rf"info\.yml: no entry for image id {listed}$"):
+        LinemodGenerator(linemod_copy, 1, input_size=INPUT_SIZE)
+
+
 def test_mask_size_differs(linemod_copy):
     folder = linemod_copy / "data" / "01"
     path = folder / "mask" / f"{_first_train_id(folder):04d}.png"
@@ -397,6 +419,19 @@ def test_bop_malformed_json_and_missing_mask(synthetic, tmp_path):
         BOPGenerator(root, input_size=INPUT_SIZE)
     (scene / "scene_gt.json").write_text('{"0": [')
     with pytest.raises(DatasetError, match=r"scene_gt\.json: malformed JSON"):
+        BOPGenerator(root, input_size=INPUT_SIZE)
+
+
+def test_bop_obj_id_that_is_not_an_integer_is_named(synthetic, tmp_path):
+    root = tmp_path / "bop"
+    shutil.copytree(synthetic / "bop", root)
+    gt_path = root / "train" / "000000" / "scene_gt.json"
+    scene_gt = json.loads(gt_path.read_text())
+    image = sorted(scene_gt, key=int)[0]
+    scene_gt[image][0]["obj_id"] = "one"
+    gt_path.write_text(json.dumps(scene_gt))
+    with pytest.raises(DatasetError, match=rf"scene_gt\.json: image {int(image)}, instance 0: field 'obj_id' is not an "
+                                           r"integer \('one'\)"):  # fmt: skip
         BOPGenerator(root, input_size=INPUT_SIZE)
 
 

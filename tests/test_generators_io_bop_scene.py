@@ -23,6 +23,14 @@ def _write_scene(folder, gt=None, cameras=None, info=None):
     return folder
 
 
+def test_integral_obj_ids_of_any_spelling_are_read(tmp_path):
+    gt = {"3": [{"obj_id": 5.0, "cam_R_m2c": ROTATION, "cam_t_m2c": [1, 2, 800]},
+                {"obj_id": "9", "cam_R_m2c": ROTATION, "cam_t_m2c": [3, 4, 900]}]}  # fmt: skip
+    (image,) = bop_scene.read_scene(_write_scene(tmp_path / "scene", gt)).values()
+    assert [instance.obj_id for instance in image.instances] == [5, 9]
+    assert all(type(instance.obj_id) is int for instance in image.instances)
+
+
 def test_read_scene_returns_the_files_values(tmp_path):
     scene = _write_scene(tmp_path / "000002", info={"3": [{"visib_fract": 0.5}, {"visib_fract": 1.0}]})
     (image,) = bop_scene.read_scene(scene).values()
@@ -37,12 +45,6 @@ def test_read_scene_returns_the_files_values(tmp_path):
     assert bop_scene.read_scene(scene)[3].visible_fractions is None
 
 
-def test_camera_entries_of_a_linemod_info_yml():
-    cameras = bop_scene.parse_camera_entries({0: {"cam_K": CAM_K, "depth_scale": 1.0}, 61: {"cam_K": CAM_K}}, "info.yml")
-    assert list(cameras) == [0, 61] and cameras[61].depth_scale is None
-    np.testing.assert_array_equal(cameras[0].camera_matrix[0], [572.4, 0, 325.3])
-
-
 @pytest.mark.parametrize("gt, cameras, info, match", [
     (None, {"4": {"cam_K": CAM_K}}, None, r"scene_camera.json: image 3: missing field 'cam_K'"),
     (None, {"three": {"cam_K": CAM_K}}, None, r"scene_camera.json: image id 'three' is not an integer"),
@@ -50,6 +52,13 @@ def test_camera_entries_of_a_linemod_info_yml():
     ({"3": [{"cam_R_m2c": ROTATION, "cam_t_m2c": [0, 0, 1]}]}, None, None, r"image 3, instance 0: missing field 'obj_id'"),
     ({"3": [{"obj_id": 1, "cam_R_m2c": ROTATION, "cam_t_m2c": [0, 0]}]}, None, None,
      r"image 3, instance 0: field 'cam_t_m2c' has 2 values, expected 3"),
+    ({"3": [{"obj_id": "one", "cam_R_m2c": ROTATION, "cam_t_m2c": [0, 0, 1]}]}, None, None,
+     r"scene_gt\.json: image 3, instance 0: field 'obj_id' is not an integer \('one'\)"),
+    ({"3": [{"obj_id": 1.5, "cam_R_m2c": ROTATION, "cam_t_m2c": [0, 0, 1]}]}, None, None,
+     r"image 3, instance 0: field 'obj_id' is not an integer \(1\.5\)"),
+    ({"3": [{"obj_id": True, "cam_R_m2c": ROTATION, "cam_t_m2c": [0, 0, 1]}]}, None, None,
+     r"image 3, instance 0: field 'obj_id' is not an integer \(True\)"),
+    ({"3": [], "03": []}, None, None, r"scene_gt\.json: image id 3 appears twice \(key '03'\)"),
     (None, None, {"3": [{"visib_fract": 1.0}]}, r"scene_gt_info.json: image 3: 1 entries for 2 instances"),
     (None, None, {"3": [{"visib_fract": 1.0}, {}]}, r"image 3: every instance needs a numeric 'visib_fract'"),
 ])  # fmt: skip

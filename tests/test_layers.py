@@ -318,3 +318,33 @@ def test_batch_normalization_updates_moving_variance_unbiased(tmp_path):
     layer.trainable = False
     np.testing.assert_allclose(np.asarray(layer(x, training=True)), inference, rtol=1e-5, atol=1e-5)
     np.testing.assert_array_equal(layer.moving_variance.numpy(), frozen)
+
+
+def test_batch_normalization_training_gradients_match_the_unfused_formula():
+    """The fused training-mode kernel: output and gradients (input, gamma, beta) equal those of the
+    textbook formula with the batch mean and biased variance, differentiated by TensorFlow."""
+    import tensorflow as tf
+
+    rng = np.random.default_rng(7)
+    shape = (3, 4, 5, 6)
+    x = tf.constant((rng.normal(size=shape) * 2 + 1).astype("float32"))
+    upstream = tf.constant(rng.normal(size=shape).astype("float32"))
+    layer = layers.BatchNormalization(momentum=0.9, epsilon=1e-3)
+    layer.build(shape)
+    gamma, beta = rng.uniform(0.5, 1.5, 6).astype("float32"), rng.normal(size=6).astype("float32")
+    layer.set_weights([gamma, beta, np.zeros(6, "float32"), np.ones(6, "float32")])
+    with tf.GradientTape() as tape:
+        tape.watch(x)
+        ours = tf.reduce_sum(layer(x, training=True) * upstream)
+    ours_grads = tape.gradient(ours, [x, layer.gamma.value, layer.beta.value])
+
+    g, b = tf.constant(gamma), tf.constant(beta)
+    with tf.GradientTape() as tape:
+        tape.watch([x, g, b])
+        mean = tf.reduce_mean(x, axis=[0, 1, 2])
+        variance = tf.reduce_mean(tf.square(x - mean), axis=[0, 1, 2])
+        formula = tf.reduce_sum(((x - mean) / tf.sqrt(variance + 1e-3) * g + b) * upstream)
+    formula_grads = tape.gradient(formula, [x, g, b])
+    np.testing.assert_allclose(ours.numpy(), formula.numpy(), rtol=1e-5)
+    for got, want in zip(ours_grads, formula_grads):
+        np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-4, atol=1e-5)

@@ -132,13 +132,6 @@ def test_box_average_precision_hand_computed():
     assert metrics.box_average_precision([(np.zeros((0, 4)), np.zeros(0))], [np.zeros((0, 4))]) == 0.0
 
 
-def test_box_iou_hand_computed():
-    np.testing.assert_allclose(
-        metrics.box_iou(np.array([0, 0, 10, 10]), np.array([[0, 0, 10, 10], [5, 0, 15, 10], [20, 20, 30, 30]])),
-        [1.0, 50.0 / 150.0, 0.0],
-    )
-
-
 @pytest.mark.parametrize("function", ["add", "adds", "proj2d"])
 def test_non_orthonormal_rotation_names_the_argument(points, function):
     R, t = _pose(9)

@@ -2,6 +2,8 @@
 preprocessing, the float scopes, NNCF's plain and accuracy-aware quantisation, and an int8 OpenVINO
 export that keeps Keras' detections. (Which format takes which precision: test_runtime_export_common.py;
 the low-precision parity check: test_runtime_detections.py.)"""
+import re
+
 import numpy as np
 import pytest
 
@@ -35,15 +37,16 @@ def dataset(tmp_path_factory):
      "at least 1"),
     (["--format", "openvino", "--precision", "bf16", "--max-accuracy-drop", "2"], "is for --precision int8"),
     (["--format", "openvino", "--precision", "int8", "--max-accuracy-drop", "-1", "occlusion", "data"],
-     "points in \\[0, 100\\]"),
+     "--max-accuracy-drop: -1 must be 0 or a positive number"),
     (["--format", "openvino", "--precision", "int8", "--max-accuracy-drop", "2", "--validation-size", "0",
-      "occlusion", "data"], "--validation-size must be at least 1"),
+      "occlusion", "data"], "--validation-size: 0 must be at least 1"),
 ])  # fmt: skip
-def test_export_cli_refuses_precision_mistakes_before_loading_the_model(tmp_path, arguments, message):
-    # The weights do not exist: the refusal must come first.
+def test_export_cli_refuses_precision_mistakes_before_loading_the_model(tmp_path, capsys, arguments, message):
+    # The weights do not exist: the refusal must come first (from the parser or from main).
     argv = ["--weights", str(tmp_path / "absent.weights.h5"), "--output", str(tmp_path / "out"), *arguments]
-    with pytest.raises(SystemExit, match=message):
+    with pytest.raises(SystemExit) as stop:
         export.main(argv)
+    assert re.search(message, f"{stop.value.code} {capsys.readouterr().err}")
     assert not (tmp_path / "out").exists()
 
 

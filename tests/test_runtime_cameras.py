@@ -6,6 +6,7 @@ import pytest
 import yaml
 
 from core.geometry import LINEMOD_CAMERA_MATRIX
+from generators.files import DatasetError
 from runtime import cameras
 
 
@@ -48,6 +49,8 @@ def test_a_missing_camera_is_named_before_the_run(tmp_path):
         cameras.camera_source()
     with pytest.raises(cameras.InferenceSetupError, match="focal lengths must be positive"):
         cameras.camera_source("0,500,320,240")
+    with pytest.raises(cameras.InferenceSetupError, match=r"--camera-file not found: .*absent\.yml"):
+        cameras.camera_source(camera_file=str(tmp_path / "absent.yml"))
     (tmp_path / "empty.json").write_text("{}")
-    with pytest.raises(cameras.InferenceSetupError, match="expected a mapping"):
+    with pytest.raises(DatasetError, match=r"empty\.json: expected a mapping \(image id -> cam_K, or fx/fy/cx/cy\)"):
         cameras.load_camera_file(str(tmp_path / "empty.json"))

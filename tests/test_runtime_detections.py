@@ -1,4 +1,4 @@
-"""runtime.detections: the detection filter, IoU and matching against hand-worked numbers, and the two
+"""runtime.detections: the detection filter and the one matcher against hand-worked numbers, and the two
 export parity checks (f32: the same detections within 1e-3; bf16/int8: the same confident ones)."""
 import numpy as np
 import pytest
@@ -8,7 +8,6 @@ from runtime.detections import (
     apply_score_threshold,
     compare_outputs,
     detection_drift,
-    iou,
     kept_detections,
     match_detections,
 )
@@ -19,13 +18,6 @@ def _outputs(boxes, scores, labels, translations):
     return {"boxes": np.asarray(boxes, np.float32)[None], "scores": np.asarray(scores, np.float32)[None],
             "labels": np.asarray(labels, np.int32)[None], "rotations": np.zeros((1, count, 3), np.float32),
             "translations": np.asarray(translations, np.float32)[None]}  # fmt: skip
-
-
-def test_iou_by_hand():
-    box = np.array([0.0, 0.0, 10.0, 10.0])
-    boxes = np.array([[0, 0, 10, 10], [5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 5, 5], [3, 3, 3, 3]], float)
-    # Half-shifted: 50 / (100 + 100 - 50); inside: 25 / 100; disjoint and empty boxes: 0.
-    np.testing.assert_allclose(iou(box, boxes), [1.0, 1.0 / 3.0, 0.0, 0.25, 0.0])
 
 
 def test_kept_detections_and_apply_score_threshold_agree():
@@ -53,6 +45,20 @@ def test_match_detections_prefers_overlap_then_distance_and_can_share_a_target()
     # Nothing overlaps: the nearest box of the label wins.
     far = {"labels": np.array([0, 0]), "boxes": np.array([[300, 0, 310, 10], [30, 0, 40, 10]], float)}
     assert match_detections({"labels": np.array([0]), "boxes": np.array([[0, 0, 10, 10]], float)}, far) == ([(0, 1)], [])
+
+
+def test_match_detections_breaks_ties_by_box_centre_and_refuses_non_finite_boxes():
+    box = {"labels": np.array([0]), "boxes": np.array([[0, 0, 10, 10]], float)}
+    # Neither target overlaps the box (centre (5, 5)). Target 0's centre (5, 13) is 8 away, target
+    # 1's (16, 5) 11 away; by summed corner distance target 1 would be nearer (22 against 76).
+    disjoint = {"labels": np.array([0, 0]), "boxes": np.array([[-30, 11, 40, 15], [11, 0, 21, 10]], float)}
+    assert match_detections(box, disjoint) == ([(0, 0)], [])
+    # A box of a diverged model overlaps nothing, even where any overlap is accepted.
+    broken = {"labels": np.array([0]), "boxes": np.array([[np.nan, 0, 10, 10]])}
+    assert match_detections(broken, disjoint) == ([], [0])
+    # Float32 boxes (an export's) pair as float64 ones do; labels must agree.
+    assert match_detections({**box, "boxes": box["boxes"].astype(np.float32)}, disjoint) == ([(0, 0)], [])
+    assert match_detections({**box, "labels": np.array([1])}, disjoint) == ([], [0])
 
 
 def test_compare_outputs_rejects_differences():

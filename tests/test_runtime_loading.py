@@ -2,7 +2,9 @@
 takes from training_info.json, the errors that name the file, and the metadata an export gets."""
 import json
 import os
+import zipfile
 
+import h5py
 import numpy as np
 import pytest
 
@@ -17,6 +19,7 @@ from runtime.metadata import record_onnx_threshold
 from runtime.predictors import ModelLoadError
 from tests.conftest import ORIGINAL_WEIGHTS
 from tests.runtime_models import constant_image, tiny_onnx
+from weights.formats import ModelFormatError
 
 CAMERA = np.zeros((1, 6), np.float32)
 
@@ -52,9 +55,9 @@ def test_keras_files_that_cannot_be_read_are_named(tmp_path):
     with pytest.raises(FileNotFoundError, match="weights not found"):
         load_keras_model(tmp_path / "absent.keras")
     (tmp_path / "cut.keras").write_bytes(b"PK\x03\x04 truncated")
-    with pytest.raises(ModelLoadError, match="cut.keras: not a Keras archive"):
+    with pytest.raises(ModelLoadError, match=r"cut.keras: a truncated or damaged .keras archive \(14 bytes"):
         load_keras_model(tmp_path / "cut.keras")
-    (tmp_path / "m.weights.h5").write_bytes(b"")
+    h5py.File(tmp_path / "m.weights.h5", "w").close()  # a complete HDF5 file, without a φ to build
     with pytest.raises(ModelLoadError, match=r"m.weights.h5: a weights file needs --phi and --num-classes"):
         load_keras_model(tmp_path / "m.weights.h5")
     _info(tmp_path)
@@ -106,3 +109,71 @@ def test_export_training_info_of_the_originals_file_is_the_converted_one(tmp_pat
     assert (data["phi"], data["num_classes"], data["input_size"]) == (0, 1, 512)
     assert data["original_bifpn_outputs"] is True and data["converted_from"] == os.path.abspath(original)
     assert data["score_threshold"] == 0.01
+
+
+def _hdf5(path):
+    with h5py.File(path, "w") as file:
+        file.create_dataset("weights", data=np.arange(500, dtype=np.float32))
+    return path
+
+
+def test_a_misnamed_keras_file_says_what_it_is_before_anything_is_built(tmp_path):
+    _hdf5(tmp_path / "m.keras")
+    with pytest.raises(ModelFormatError) as raised:
+        load_keras_model(tmp_path / "m.keras")
+    assert str(raised.value) == f"{tmp_path / 'm.keras'} is an HDF5 weights file, not a .keras archive: rename it m.weights.h5"
+    with zipfile.ZipFile(tmp_path / "model.h5", "w") as archive:
+        archive.writestr("config.json", "{}")
+    with pytest.raises(ModelFormatError, match="model.h5 is a .keras archive, not an HDF5 weights file: rename it model.keras"):
+        load_keras_model(tmp_path / "model.h5", phi=0, num_classes=1)
+    data = _hdf5(tmp_path / "original.h5").read_bytes()
+    (tmp_path / "original.h5").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelFormatError, match=rf"original.h5: a truncated HDF5 file \({len(data) // 2} bytes of the "
+                                               rf"{len(data)} its header records\)"):  # fmt: skip
+        load_keras_model(tmp_path / "original.h5", phi=0, num_classes=1)
+
+
+def _one_line(error):
+    message = str(error.value)
+    assert "\n" not in message and "Traceback" not in message
+    return message
+
+
+@pytest.mark.parametrize(("name", "runtime_module", "message"), [
+    ("cut.onnx", "onnxruntime", r"cut.onnx: an ONNX model, truncated \(9 bytes; field 7 declares 64 bytes at byte 4"),
+    ("lone.xml", "openvino", r"lone.xml: its weights file lone.bin is missing"),
+    ("cut.tflite", "tensorflow", r"cut.tflite: a truncated or damaged TFLite model \(16 bytes; "),
+    ("saved", "tensorflow", r"saved: a SavedModel without its variables/ folder"),
+])  # fmt: skip
+def test_every_export_format_names_a_truncated_or_incomplete_file(tmp_path, name, runtime_module, message):
+    """Each backend's loader runs the same checks, so a bad file never reaches its runtime."""
+    pytest.importorskip(runtime_module)
+    (tmp_path / "cut.onnx").write_bytes(b"\x08\x07\x3a\x40graph")
+    (tmp_path / "lone.xml").write_text('<?xml version="1.0"?>\n<net name="n" version="11"><layers><layer id="0" '
+                                       'type="Const"><data offset="0" size="8"/></layer></layers></net>')  # fmt: skip
+    (tmp_path / "cut.tflite").write_bytes(b"\x1c\x00\x00\x00TFL3" + b"\x00" * 8)
+    (tmp_path / "saved").mkdir()
+    (tmp_path / "saved" / "saved_model.pb").write_bytes(b"\x08\x01\x12\x02ab")
+    with pytest.raises(ModelFormatError, match=message) as raised:
+        load_predictor(tmp_path / name)
+    assert _one_line(raised).startswith(str(tmp_path / name))
+
+
+def test_a_runtimes_own_refusal_is_one_line_that_names_the_file(tmp_path):
+    """Files that pass the cheap checks but that the runtime refuses: its message, on one line."""
+    pytest.importorskip("onnxruntime")
+    (tmp_path / "bad.onnx").write_bytes(b"\x08\x07\x3a\x03abc")  # a graph field holding no graph
+    with pytest.raises(ModelLoadError, match=r"bad.onnx: ONNX Runtime cannot load it: .*INVALID_PROTOBUF") as raised:
+        load_predictor(tmp_path / "bad.onnx")
+    _one_line(raised)
+    pytest.importorskip("openvino")
+    (tmp_path / "bad.xml").write_text(
+        '<?xml version="1.0"?>\n<net name="n" version="11"><layers><layer id="0" name="c" type="Bogus" version="opset1">'
+        '<data element_type="f32" shape="2" offset="0" size="8"/><output><port id="0" precision="FP32"><dim>2</dim>'
+        '</port></output></layer><layer id="1" name="r" type="Result" version="opset1"><input><port id="0"><dim>2</dim>'
+        '</port></input></layer></layers><edges><edge from-layer="0" from-port="0" to-layer="1" to-port="0"/></edges></net>'
+    )  # fmt: skip
+    (tmp_path / "bad.bin").write_bytes(b"\x00" * 8)
+    with pytest.raises(ModelLoadError, match=r"bad.xml: OpenVINO cannot load it: .*Bogus") as raised:
+        load_predictor(tmp_path / "bad.xml")
+    _one_line(raised)

@@ -108,3 +108,22 @@ def test_coco_file_skips_exactly_the_class_head(original_weights_fixture, tmp_pa
         np.testing.assert_array_equal(np.asarray(weight), array)
     with pytest.raises(WeightsFormatError, match="class_net_predict"):
         load_original_weights(training_model, str(coco))
+
+
+def test_a_truncated_or_misnamed_file_is_refused_before_any_layer_is_read(tmp_path):
+    model = _small_model()
+    path = tmp_path / "small.weights.h5"
+    model.save_weights(path)
+    data = path.read_bytes()
+    path.write_bytes(data[:-500])
+    with pytest.raises(WeightsMismatchError, match=rf"small.weights.h5: a truncated HDF5 file \({len(data) - 500} bytes "
+                                                   rf"of the {len(data)} its header records\)"):  # fmt: skip
+        load_weights_by_name(model, path)
+    misnamed = tmp_path / "small.keras"
+    misnamed.write_bytes(data)
+    with pytest.raises(WeightsMismatchError, match="small.keras is an HDF5 weights file, not a .keras archive: rename it "
+                                                   "small.weights.h5"):  # fmt: skip
+        load_weights_by_name(model, misnamed)
+    renamed = tmp_path / "small_renamed.weights.h5"
+    misnamed.rename(renamed)
+    assert load_weights_by_name(model, renamed) == []  # renamed as told, it loads

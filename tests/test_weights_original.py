@@ -1,6 +1,7 @@
 """weights.original: the original's .h5 reader and its name mapping, on the fixture its own code wrote
 (``../shared/data/original_weights``; the tests that need it skip without it)."""
 import json
+import zipfile
 
 import h5py
 import numpy as np
@@ -59,7 +60,9 @@ def test_bad_files_name_the_file(original_file, tmp_path):
         read_original_weights(str(text))
     truncated = tmp_path / "truncated.h5"
     truncated.write_bytes(original_file.read_bytes()[: 1 << 20])
-    with pytest.raises(WeightsFormatError, match="truncated.h5: unreadable or truncated"):
+    size = original_file.stat().st_size  # the original's files end where their superblock says
+    with pytest.raises(WeightsFormatError, match=rf"truncated.h5: a truncated HDF5 file \({1 << 20} bytes of the {size} "
+                                                 r"its header records\)"):  # fmt: skip
         read_original_weights(str(truncated))
     foreign = tmp_path / "foreign.h5"
     with h5py.File(foreign, "w") as file:
@@ -92,3 +95,30 @@ def test_converted_training_info_keeps_the_originals_conventions():
     assert (info.class_names, info.object_ids, info.symmetric) == (["class_0", "class_1"], [0, 1], [False, False])
     assert info.original_bifpn_outputs and info.converted_from == "/x/original.h5"
     assert (info.translation_scale, info.score_threshold) == (1000.0, 0.5)
+
+
+def _original_layout(path):
+    """An HDF5 file in the original's save_weights layout (Keras 2 attributes, one BiFPN layer group)."""
+    with h5py.File(path, "w") as file:
+        file.attrs["keras_version"] = b"2.4.0"
+        file.attrs["layer_names"] = [b"fpn_cells/cell_0/fnode0/add"]
+        group = file.create_group("fpn_cells/cell_0/fnode0/add")
+        group.attrs["weight_names"] = [b"fpn_cells/cell_0/fnode0/add/w:0"]
+        group.create_dataset("fpn_cells/cell_0/fnode0/add/w:0", data=np.ones(3000, np.float32))
+    return path
+
+
+def test_a_truncated_or_misnamed_original_file_is_named_without_the_fixture(tmp_path):
+    path = _original_layout(tmp_path / "phi_0_linemod_best_ADD.h5")
+    assert is_original_weights_file(str(path))
+    data = path.read_bytes()
+    path.write_bytes(data[:-4000])
+    with pytest.raises(WeightsFormatError, match=rf"phi_0_linemod_best_ADD.h5: a truncated HDF5 file "
+                                                 rf"\({len(data) - 4000} bytes of the {len(data)} its header"):  # fmt: skip
+        read_original_weights(str(path))
+    archive = tmp_path / "model.h5"
+    with zipfile.ZipFile(archive, "w") as zipped:
+        zipped.writestr("config.json", "{}")
+    with pytest.raises(WeightsFormatError, match="model.h5 is a .keras archive, not an HDF5 weights file: rename it "
+                                                 "model.keras"):  # fmt: skip
+        read_original_weights(str(archive))

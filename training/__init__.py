@@ -7,7 +7,9 @@
 - ``training.distribute``: the tf.distribute strategies of ``--strategy``;
 - ``training.models``: the networks built (``--weights``, freezing) and compiled (:func:`compile_model`);
 - ``training.data``: the training, evaluation and validation data streams;
-- ``training.run``: output folders, seed, checkpoint names and ``training_info.json``.
+- ``training.run``: output folders (claimed, locked, cleaned up after a failed start), seed,
+  checkpoint names and ``training_info.json``;
+- ``training.lock``: the snapshot folder's lock and the ``--resume`` check (no Keras).
 
 The public names of these modules resolve here on first use (PEP 562), so ``training.FusedAdam``
 and ``training.compile_model`` read as before while ``from training import recipes`` loads no Keras
@@ -23,9 +25,11 @@ _PUBLIC = {
     "TRAINING_INFO_FILENAME": ("core.run_config", "FILENAME"),
     "FillMissingLogs": ("training.callbacks", "FillMissingLogs"),
     "TimeBudget": ("training.callbacks", "TimeBudget"),
+    "TrainingLog": ("training.callbacks", "TrainingLog"),
     "create_callbacks": ("training.callbacks", "create_callbacks"),
     "LAST_WEIGHTS_FILENAME": ("training.checkpoints", "LAST_WEIGHTS_FILENAME"),
     "TRAINING_STATE_FILENAME": ("training.checkpoints", "TRAINING_STATE_FILENAME"),
+    "TRAINING_LOG_FILENAME": ("training.checkpoints", "TRAINING_LOG_FILENAME"),
     "BestCheckpoint": ("training.checkpoints", "BestCheckpoint"),
     "LastCheckpoint": ("training.checkpoints", "LastCheckpoint"),
     "LinearWarmup": ("training.checkpoints", "LinearWarmup"),
@@ -34,7 +38,7 @@ _PUBLIC = {
     "TrainingDivergedError": ("training.checkpoints", "TrainingDivergedError"),
     "read_training_state": ("training.checkpoints", "read_training_state"),
     "restore_last_checkpoint": ("training.checkpoints", "restore_last_checkpoint"),
-    "write_json_atomic": ("training.checkpoints", "write_json_atomic"),
+    "write_json_atomic": ("core.outputs", "write_json_atomic"),
     "create_generators": ("training.data", "create_generators"),
     "create_validation_dataset": ("training.data", "create_validation_dataset"),
     "training_dataset": ("training.data", "training_dataset"),
@@ -56,7 +60,8 @@ _PUBLIC = {
     "dataset_path": ("training.run", "dataset_path"),
     "input_size_of": ("training.run", "input_size_of"),
     "monitored_metric": ("training.run", "monitored_metric"),
-    "prepare_output_folders": ("training.run", "prepare_output_folders"),
+    "RunFolders": ("training.run", "RunFolders"),
+    "run_files": ("training.run", "run_files"),
     "seed_everything": ("training.run", "seed_everything"),
     "write_training_info": ("training.run", "write_training_info"),
 }

@@ -5,20 +5,32 @@ Besides the checkpoint and schedule callbacks of ``training.checkpoints``:
 - :class:`TimeBudget`: stops at the first epoch end after a wall-time budget, so that the run
   still ends with an evaluation and its checkpoints;
 - :class:`FillMissingLogs`: puts NaN for metrics of epochs without an evaluation, so that the CSV
-  log keeps a fixed set of columns.
+  log keeps a fixed set of columns;
+- :class:`TrainingLog`: ``training_log.csv``, whose rows always match its header, resumed or not.
 
 Example:
     >>> callbacks, guard = create_callbacks(args, training_model, prediction_model, evaluation_generator,
     ...                                     "ADD", chief=True, resume_state=None)  # doctest: +SKIP
 """
+import csv
+import io
 import os
+import tempfile
 import time
 
 import keras
 
+from core import run_config
 from eval.callback import Evaluate
 from eval.evaluator import LOG_KEYS
-from training.checkpoints import BestCheckpoint, LastCheckpoint, LinearWarmup, NaNGuard, PlateauScheduler
+from training.checkpoints import (
+    TRAINING_LOG_FILENAME,
+    BestCheckpoint,
+    LastCheckpoint,
+    LinearWarmup,
+    NaNGuard,
+    PlateauScheduler,
+)
 from training.distribute import any_worker
 from training.recipes import PLATEAU_FACTOR, PLATEAU_MIN_DELTA, PLATEAU_MIN_LR, PLATEAU_MONITOR, PLATEAU_PATIENCE
 from training.run import best_checkpoint_name, input_size_of
@@ -72,12 +84,90 @@ class FillMissingLogs(keras.callbacks.Callback):
             logs.setdefault(key, float("nan"))
 
 
-def create_callbacks(args, training_model, prediction_model, evaluation_generator, monitor, chief, resume_state):
+class TrainingLog(keras.callbacks.Callback):
+    """``training_log.csv``: one row per epoch, rewritten atomically at each epoch end.
+
+    A new log's columns are ``epoch`` and the first epoch's log keys, sorted. A resumed run keeps
+    the file's header: a column it does not log (``--no-evaluation`` after evaluated epochs) is
+    written as ``nan``, as :class:`FillMissingLogs` fills it, and a key the file has no column for
+    widens the header (``nan`` in the earlier rows), so that no row is ever appended under a header
+    that does not name its values. The rows of epochs the resumed run repeats (after its last
+    checkpoint) are dropped.
+
+    Args:
+        path (str): the CSV file.
+        initial_epoch (int | None): the epoch a resumed run starts at (None: a new log, replacing
+            any file there).
+
+    Raises:
+        ValueError: the existing file has no ``epoch`` column or a row whose epoch is not a number.
+    """
+
+    def __init__(self, path, initial_epoch=None):
+        super().__init__()
+        self.path = path
+        self.columns, self.rows = None, []
+        if initial_epoch is not None and os.path.isfile(path):
+            self.columns, rows = _read_log(path)
+            self.rows = [row for row in rows if row["epoch"] < initial_epoch]
+
+    def on_epoch_end(self, epoch, logs=None):
+        values = {key: _csv_value(value) for key, value in (logs or {}).items()}
+        if self.columns is None:
+            self.columns = ["epoch", *sorted(values)]
+        self.columns += sorted(set(values) - set(self.columns))
+        self.rows.append({**values, "epoch": int(epoch)})
+        text = io.StringIO()
+        writer = csv.writer(text)  # the excel dialect, as keras' CSVLogger wrote earlier logs
+        writer.writerow(self.columns)
+        writer.writerows([row.get(column, "nan") for column in self.columns] for row in self.rows)
+        _replace_file(self.path, text.getvalue())
+
+
+def _read_log(path):
+    with open(path, newline="", encoding="utf-8") as file:
+        lines = list(csv.reader(file))
+    if not lines or not lines[0] or lines[0][0] != "epoch":
+        raise ValueError(f"{path}: not a training log (its first column must be 'epoch'); move it away to resume")
+    columns, rows = lines[0], []
+    for number, line in enumerate(lines[1:], start=2):
+        try:
+            epoch = int(line[0])
+        except (IndexError, ValueError):
+            raise ValueError(f"{path}: line {number}: the epoch is not a whole number") from None
+        rows.append({**dict(zip(columns, line)), "epoch": epoch})
+    return columns, rows
+
+
+def _csv_value(value):
+    if isinstance(value, str):
+        return value
+    try:
+        return repr(float(value))
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def _replace_file(path, text):
+    """Writes ``text`` to a temporary file beside ``path`` and renames it over ``path``: a kill leaves the old file."""
+    descriptor, temporary = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".tmp_", suffix=".csv")
+    try:
+        with os.fdopen(descriptor, "w", newline="", encoding="utf-8") as file:
+            file.write(text)
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+        raise
+
+
+def create_callbacks(args, training_model, prediction_model, evaluation_generator, monitor, chief, resume_state,
+                     initial_epoch=0):
     """The callbacks, in the order that makes each see the previous ones' log entries.
 
     Order: NaN guard, time budget, warm-up, evaluation (adds the metrics to the logs), best
     checkpoint, ReduceLROnPlateau, NaN fill-in, last checkpoint (saves the monitors' updated
-    state), CSV log, TensorBoard.
+    state), CSV log (:class:`TrainingLog`), TensorBoard.
 
     Args:
         args (argparse.Namespace): train.py's options.
@@ -88,6 +178,7 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
         monitor (str): the metric whose best value is checkpointed.
         chief (bool): this process writes the files (``training.distribute.is_chief``).
         resume_state (dict | None): the training state of a resumed run.
+        initial_epoch (int): the epoch the run starts at (the CSV log drops rows from there on).
 
     Returns:
         tuple[list[keras.callbacks.Callback], NaNGuard]: the callbacks and their NaN guard.
@@ -121,6 +212,7 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
             tie_breaker=PLATEAU_MONITOR,
             initial_tie_best=monitors_state.get(monitor, {}).get("tie_best"),
             verbose=args.verbose > 0,
+            training_info_path=os.path.join(args.snapshot_path, run_config.FILENAME),
         ))  # fmt: skip
     plateau = PlateauScheduler(
         initial_state=monitors_state.get(PLATEAU_MONITOR),
@@ -135,8 +227,8 @@ def create_callbacks(args, training_model, prediction_model, evaluation_generato
             extra_state={"argv": getattr(args, "argv", None), "recipe": args.recipe, "seed": args.seed},
         ))  # fmt: skip
     if chief:
-        callbacks.append(keras.callbacks.CSVLogger(os.path.join(args.snapshot_path, "training_log.csv"),
-                                                   append=bool(args.resume)))
+        callbacks.append(TrainingLog(os.path.join(args.snapshot_path, TRAINING_LOG_FILENAME),
+                                     initial_epoch=initial_epoch if args.resume else None))
         if args.tensorboard_dir:
             callbacks.append(keras.callbacks.TensorBoard(log_dir=args.tensorboard_dir, write_graph=False))
     return callbacks, guard

@@ -16,46 +16,19 @@ Example:
 import json
 import math
 import os
-import tempfile
 
 import keras
-import numpy as np
+
+from core import run_config
+from core.outputs import write_json_atomic
 
 LAST_WEIGHTS_FILENAME = "last.weights.h5"
 TRAINING_STATE_FILENAME = "train_state.json"
+TRAINING_LOG_FILENAME = "training_log.csv"
 
 
 class TrainingDivergedError(RuntimeError):
     """The loss became NaN or infinite; the message names the step."""
-
-
-def write_json_atomic(path, data):
-    """Writes JSON to a temporary file in the same folder, then renames it over ``path``.
-
-    Args:
-        path (str): destination.
-        data: JSON-serialisable object.
-    """
-    folder = os.path.dirname(os.path.abspath(path))
-    descriptor, temporary = tempfile.mkstemp(dir=folder, prefix=".tmp_", suffix=".json")
-    try:
-        with os.fdopen(descriptor, "w", encoding="utf-8") as file:
-            json.dump(data, file, indent=2, sort_keys=True, default=_json_default)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.remove(temporary)
-        raise
-
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 def read_training_state(snapshot_path):
@@ -232,10 +205,12 @@ class BestCheckpoint(keras.callbacks.Callback):
         tie_breaker (str | None): a log key, lower is better, that decides between equal values of
             ``monitor`` (e.g. the mean point distance while ADD is still 0).
         initial_tie_best (float | None): its best value of a resumed run.
+        training_info_path (str | None): a ``training_info.json`` whose ``best_checkpoint`` is set to
+            this file once it exists (train.py writes it as null until then).
     """
 
     def __init__(self, filepath, monitor, mode="max", guard=None, initial_best=None, min_delta=0.0, verbose=1,
-                 tie_breaker=None, initial_tie_best=None):
+                 tie_breaker=None, initial_tie_best=None, training_info_path=None):
         super().__init__()
         if mode not in ("max", "min"):
             raise ValueError(f"BestCheckpoint: mode must be 'max' or 'min', got {mode!r}")
@@ -251,6 +226,7 @@ class BestCheckpoint(keras.callbacks.Callback):
         self.verbose = verbose
         self.tie_breaker = tie_breaker
         self.tie_best = initial_tie_best
+        self.training_info_path = training_info_path
 
     def monitor_op(self, value, reference):
         return value > reference if self.mode == "max" else value < reference
@@ -267,12 +243,21 @@ class BestCheckpoint(keras.callbacks.Callback):
         temporary = os.path.join(folder, ".tmp_" + name)
         self.model.save_weights(temporary, overwrite=True)
         os.replace(temporary, self.filepath)
+        self._record_in_training_info()
         if self.verbose:
             tie = f", {self.tie_breaker} {float(tie_value):.1f}" if tie_value is not None else ""
             print(f"\nEpoch {epoch + 1}: best {self.monitor} so far ({float(current):.4f}{tie}, previous best "
                   f"{self.best}), saved {self.filepath}", flush=True)
         self.best = float(current)
         self.tie_best = None if tie_value is None or not math.isfinite(float(tie_value)) else float(tie_value)
+
+    def _record_in_training_info(self):
+        if not self.training_info_path or not os.path.isfile(self.training_info_path):
+            return
+        config = run_config.RunConfig.read(self.training_info_path)
+        name = os.path.basename(self.filepath)
+        if config.best_checkpoint != name:
+            config.replace(best_checkpoint=name).write(self.training_info_path)
 
     def _wins_tie(self, current, tie_value):
         if current is None or self.best is None or tie_value is None or not math.isfinite(float(tie_value)):

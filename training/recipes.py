@@ -1,15 +1,19 @@
 """Training recipes: the paper's hyper-parameters and the named CPU recipes of ``train.py --recipe``.
 
 A recipe is a set of defaults for train.py's options, keyed by the option's argparse ``dest``.
-:func:`validate_recipes` checks every key and value against the parser when it is built, so a
-misspelt key or a value the option would not accept fails at start-up, naming the recipe.
+:func:`validate_recipes` checks every key and value against the parser when it is built, through
+the option's own type, so a misspelt key or a value the option would not accept fails at start-up,
+naming the recipe. ``--loss-weights``' type, :func:`parse_loss_weights`, lives here too; the
+number types are ``core.cli``'s.
 
 Example:
     >>> RECIPES["cpu-demo"]["epochs"]
     14
 """
 import argparse
+import math
 
+from core import cli
 from core.config import LOSS_WEIGHTS
 
 # ReduceLROnPlateau of the original train.py, on the mean point distance (mm).
@@ -54,27 +58,54 @@ RECIPES = {
     "overfit": _OVERFIT_RECIPE,
     # make demo (scripts/demo.sh): learn a small, easy synthetic Occlusion-layout dataset (3 objects,
     # 270 training / 30 test images, rotations within 20° of an upright view, depth 390-410 mm) in
-    # 14 epochs of 25 steps, evaluated after every epoch, with an 11-minute cap (the README has what
-    # it reaches). Detection and the 2D centre are learned; rotation and depth only as coarsely as
-    # the narrow ranges let pass.
-    "cpu-demo": {**_OVERFIT_RECIPE, "epochs": 14, "eval_every": 1, "time_budget": 11.0},
+    # 14 epochs of 25 steps, evaluated after every epoch. Bounded by steps, never by time: the same
+    # seed gives the same numbers on a slow and a fast machine (docs/benchmarks.md has what it
+    # reaches). Detection and the 2D centre are learned; rotation and depth only as coarsely as the
+    # narrow ranges let pass.
+    "cpu-demo": {**_OVERFIT_RECIPE, "epochs": 14, "eval_every": 1},
 }
 
 
+
+
 def parse_loss_weights(text):
-    """``--loss-weights``: 'name=value,...' over :data:`LOSS_WEIGHTS` (names not given keep theirs)."""
-    weights = dict(LOSS_WEIGHTS)
+    """``--loss-weights``: 'name=value,...' over :data:`LOSS_WEIGHTS` (names not given keep theirs).
+
+    A weight must be a number >= 0 (0 turns that loss off). NaN is let through on purpose: it makes
+    the first step's loss NaN, which stops the run at once with a message (the NaN guard's test).
+    """
+    weights, given = dict(LOSS_WEIGHTS), set()
     for item in text.split(","):
         if not item.strip():
             continue
         name, _, value = item.partition("=")
-        name = name.strip()
+        name, value = name.strip(), value.strip()
         if name not in weights or not value:
             raise argparse.ArgumentTypeError(
-                f"--loss-weights: expected name=value pairs with names {sorted(weights)}, got {item!r}"
+                f"expected name=value pairs with names {sorted(weights)}, got {item.strip()!r}"
             )
-        weights[name] = float(value)
+        if name in given:
+            raise argparse.ArgumentTypeError(f"{name} is given twice")
+        try:
+            number = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {value!r} is not a number") from None
+        if number < 0 or number == math.inf:
+            raise argparse.ArgumentTypeError(f"{name}: {value} must be a finite number >= 0")
+        weights[name] = number
+        given.add(name)
     return weights
+
+
+
+
+
+
+# The Python type of each option type's values, for the recipes' type check.
+VALUE_KINDS = {
+    int: int, float: float, cli.positive_int: int, cli.non_negative_int: int, cli.thread_count: int,
+    cli.positive_float: float, cli.probability: float, cli.momentum: float, cli.input_size: int, cli.seed: int,
+}  # fmt: skip
 
 
 def _option_text(key, value):
@@ -121,6 +152,22 @@ def validate_recipes(parser, recipes=None):
                 continue
             if action.choices is not None and value not in action.choices:
                 raise RecipeError(f"recipe {name!r}: {key} = {value!r}; choose from {list(action.choices)}")
-            if action.type in (int, float) and (isinstance(value, bool) or not isinstance(value, (int, float))
-                                                 or (action.type is int and not isinstance(value, int))):
-                raise RecipeError(f"recipe {name!r}: {key} = {value!r}; expected {action.type.__name__}")
+            _check_value(name, key, value, action.type)
+
+
+def _check_value(recipe, key, value, kind):
+    """The recipe's value goes through the option's own type, as the same text on the command line would."""
+    if kind is None or kind is str:
+        return
+    expected = VALUE_KINDS.get(kind)
+    if expected is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                 or (expected is int and not isinstance(value, int))):
+        raise RecipeError(f"recipe {recipe!r}: {key} = {value!r}; expected {expected.__name__}")
+    if isinstance(value, dict):
+        text = ",".join(f"{name}={number!r}" for name, number in value.items())
+    else:
+        text = repr(value) if isinstance(value, float) else str(value)
+    try:
+        kind(text)
+    except (argparse.ArgumentTypeError, ValueError, TypeError) as error:
+        raise RecipeError(f"recipe {recipe!r}: {key} = {value!r}; {error}") from None

@@ -18,6 +18,7 @@ import h5py
 import keras
 
 from core.anchors import NUM_ANCHORS_PER_LOCATION
+from weights.formats import ModelFormatError, check_model_file, kind_for_name
 from weights.original import (
     NOT_IN_ORIGINAL_FILES,
     WeightsFormatError,
@@ -153,11 +154,16 @@ def load_weights_by_name(model, path, skip_mismatch=False):
     Raises:
         WeightsUnavailableError: the file does not exist or has an unknown suffix.
         WeightsMismatchError: a layer does not fit, with ``skip_mismatch=False``, or the file is
-            unreadable.
+            unreadable, truncated or misnamed (``weights.formats.check_model_file``'s message).
     """
     path = pathlib.Path(path)
     if not path.is_file():
         raise WeightsUnavailableError(f"weights file not found: {path}")
+    if kind_for_name(path) in ("keras", "hdf5"):
+        try:
+            check_model_file(path)
+        except ModelFormatError as error:
+            raise WeightsMismatchError(str(error)) from error
     try:
         return _load_weights_file(model, path, skip_mismatch)
     except OSError as error:  # h5py's message does not say which file

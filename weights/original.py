@@ -26,6 +26,7 @@ import numpy as np
 from core import run_config
 from core.anchors import NUM_ANCHORS_PER_LOCATION
 from core.config import PHI_PARAMETERS
+from weights.formats import ModelFormatError, check_model_file
 
 # Layer groups of the original's training model whose weights come under one group per subnet
 # (its subnets are Keras sub-models); the others hold one layer each.
@@ -201,12 +202,15 @@ def read_original_weights(path):
         OriginalWeights: the layers.
 
     Raises:
-        WeightsFormatError: not HDF5, truncated, not the original's format, or a layer no rule maps.
+        WeightsFormatError: not HDF5 (a ``.keras`` archive is named so), truncated (the file's and its
+            header's sizes given), not the original's format, or a layer no rule maps.
     """
     if not os.path.isfile(path):
         raise WeightsFormatError(f"{path}: no such file")
-    if not h5py.is_hdf5(path):
-        raise WeightsFormatError(f"{path}: not an HDF5 file (expected the original's Keras 2 .h5 weights)")
+    try:
+        check_model_file(path, "hdf5")
+    except ModelFormatError as error:
+        raise WeightsFormatError(str(error)) from error
     try:
         with h5py.File(path, "r") as file:
             root, whole_model = _open_layer_root(file)

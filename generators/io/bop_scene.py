@@ -6,8 +6,8 @@ naming the file, the image and the field) but not altered: rotations stay the 3x
 file, since BOP scores against them as they are. What a user does on top (training projects them
 onto the nearest rotation) is the user's own.
 
-Linemod's ``info.yml`` maps image ids to ``cam_K`` as ``scene_camera.json`` does, so
-:func:`parse_camera_entries` reads both.
+``scene_camera.json`` is read by the one camera-file reader, ``generators.io.cameras``, which
+reads Linemod's ``info.yml`` (the same mapping of image ids to ``cam_K``) too.
 
 Example:
     >>> images = read_scene("lmo/test/000002")  # doctest: +SKIP
@@ -19,24 +19,12 @@ import os
 
 import numpy as np
 
-from generators.files import DatasetError, numeric_field, parse_camera_matrix, read_json
+from generators.files import DatasetError, integer_field, numeric_field, read_json
+from generators.io.cameras import SceneCamera, image_id, image_mapping, read_camera_entries
 
 SCENE_GT_FILE = "scene_gt.json"
 SCENE_CAMERA_FILE = "scene_camera.json"
 SCENE_GT_INFO_FILE = "scene_gt_info.json"
-
-
-@dataclasses.dataclass
-class SceneCamera:
-    """The camera of one image.
-
-    Attributes:
-        camera_matrix (np.ndarray): (3, 3) ``cam_K``.
-        depth_scale (float | None): mm per depth unit, None when the entry has none.
-    """
-
-    camera_matrix: np.ndarray
-    depth_scale: float = None
 
 
 @dataclasses.dataclass
@@ -72,47 +60,6 @@ class SceneImage:
     visible_fractions: np.ndarray = None
 
 
-def image_id(key, path):
-    """The integer image id of a JSON or YAML key, or a DatasetError naming the file."""
-    try:
-        return int(key)
-    except (TypeError, ValueError):
-        raise DatasetError(f"{path}: image id {key!r} is not an integer") from None
-
-
-def _mapping(content, path):
-    if not isinstance(content, dict):
-        raise DatasetError(f"{path}: expected a mapping of image id -> entry")
-    return content
-
-
-def parse_camera_entries(content, path):
-    """Cameras from a mapping image id -> ``{"cam_K": 9 values[, "depth_scale": s]}``.
-
-    Args:
-        content (dict): a parsed BOP ``scene_camera.json`` or Linemod ``info.yml``.
-        path (str): the file, for messages.
-
-    Returns:
-        dict[int, SceneCamera]: per image id, in the file's order.
-    """
-    cameras = {}
-    for key, entry in _mapping(content, path).items():
-        im_id = image_id(key, path)
-        if not isinstance(entry, dict) or "cam_K" not in entry:
-            raise DatasetError(f"{path}: image {key}: missing field 'cam_K'")
-        depth_scale = entry.get("depth_scale")
-        if depth_scale is not None:
-            depth_scale = float(numeric_field(entry, "depth_scale", 1, path, f"image {im_id}")[0])
-        cameras[im_id] = SceneCamera(parse_camera_matrix(entry["cam_K"], path, f"image {key}"), depth_scale)
-    return cameras
-
-
-def read_scene_cameras(path):
-    """``scene_camera.json``: :func:`parse_camera_entries` of the file."""
-    return parse_camera_entries(read_json(path), path)
-
-
 def read_scene_gt(path):
     """``scene_gt.json``: the ground-truth instances per image id, in the file's order.
 
@@ -120,17 +67,17 @@ def read_scene_gt(path):
         dict[int, list[SceneInstance]]
     """
     images = {}
-    for key, entries in _mapping(read_json(path), path).items():
+    for key, entries in image_mapping(read_json(path), path).items():
         im_id = image_id(key, path)
+        if im_id in images:
+            raise DatasetError(f"{path}: image id {im_id} appears twice (key {key!r})")
         if not isinstance(entries, list):
             raise DatasetError(f"{path}: image {im_id}: expected a list of instances")
         instances = []
         for index, entry in enumerate(entries):
             context = f"image {im_id}, instance {index}"
-            if not isinstance(entry, dict) or "obj_id" not in entry:
-                raise DatasetError(f"{path}: {context}: missing field 'obj_id'")
             instances.append(SceneInstance(
-                obj_id=int(numeric_field(entry, "obj_id", 1, path, context)[0]),
+                obj_id=integer_field(entry, "obj_id", path, context),
                 rotation=numeric_field(entry, "cam_R_m2c", 9, path, context).reshape(3, 3),
                 translation=numeric_field(entry, "cam_t_m2c", 3, path, context),
             ))  # fmt: skip
@@ -145,7 +92,7 @@ def read_scene_gt_info(path):
         dict[int, np.ndarray]: (G,) float64 per image id.
     """
     fractions = {}
-    for key, entries in _mapping(read_json(path), path).items():
+    for key, entries in image_mapping(read_json(path), path).items():
         im_id = image_id(key, path)
         try:
             fractions[im_id] = np.array([float(entry["visib_fract"]) for entry in entries], dtype=np.float64)
@@ -173,7 +120,7 @@ def read_scene(scene_dir, with_info=True):
     gt_path = os.path.join(scene_dir, SCENE_GT_FILE)
     camera_path = os.path.join(scene_dir, SCENE_CAMERA_FILE)
     info_path = os.path.join(scene_dir, SCENE_GT_INFO_FILE)
-    scene_gt, cameras = read_scene_gt(gt_path), read_scene_cameras(camera_path)
+    scene_gt, cameras = read_scene_gt(gt_path), read_camera_entries(camera_path)
     infos = read_scene_gt_info(info_path) if with_info and os.path.isfile(info_path) else {}
     images = {}
     for im_id, instances in scene_gt.items():

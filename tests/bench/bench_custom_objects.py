@@ -101,7 +101,8 @@ def main(argv=None):
     seconds = {"synthesize": _run([python, "synthesize.py", "--out", str(data), "--models", str(LMO_SAMPLE / "bop" / "models"),
                                    "--object-ids", ",".join(map(str, OBJECT_IDS)), *SYNTHESIS_OPTIONS, "--quiet"], log)}  # fmt: skip
     seconds["train"] = _run([python, "train.py", "--recipe", "cpu-demo", "--seed", "0", "--verbose", "2",
-                             "--snapshot-path", str(snapshots), "--tensorboard-dir", "", "bop", str(data)], log)  # fmt: skip
+                             "--snapshot-path", str(snapshots), "--overwrite", "--tensorboard-dir", "", "bop", str(data)],
+                            log)  # fmt: skip
     weights = sorted(snapshots.glob("phi_0_bop_best_*.weights.h5")) or [snapshots / "last.weights.h5"]
     figures = {}
     for name, root in (("synthetic test split", data), ("real LM-O sample", real_subset(out))):

@@ -56,7 +56,7 @@ def main(argv=None):
     extra = [option for option in args.train_options if option != "--"]
     train_argv = [
         "--recipe", "overfit", "--seed", str(args.seed), "--eval-split", "train",
-        "--eval-every", str(args.eval_every), "--snapshot-path", snapshots,
+        "--eval-every", str(args.eval_every), "--snapshot-path", snapshots, "--overwrite",
         "--tensorboard-dir", os.path.join(args.out, "logs"), "--verbose", "2",
         *extra, "linemod", dataset, "--object-id", str(object_id),
     ]  # fmt: skip

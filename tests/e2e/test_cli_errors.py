@@ -1,5 +1,7 @@
 """Every command fails early and clearly on bad input: exit code 1, one message naming the file or
-option, no traceback; and no command deletes or overwrites what it did not write."""
+option, no traceback; and no command deletes or overwrites what it did not write. Every number and
+every cheap path check fails before TensorFlow is imported."""
+import json
 import subprocess
 import sys
 
@@ -24,7 +26,10 @@ def files(tmp_path_factory):
     precious = root / "my_work"
     precious.mkdir()
     (precious / "thesis.tex").write_text("precious")
-    return {"root": root, "dataset": dataset, "text": text, "keras": keras_file, "video": video, "precious": precious}
+    onnx = root / "model.onnx"
+    onnx.write_bytes(b"\x08\x07")  # refused by its name: export.py and benchmark.py take Keras weights
+    return {"root": root, "dataset": dataset, "text": text, "keras": keras_file, "video": video, "precious": precious,
+            "onnx": onnx, "images": dataset / "data" / "02" / "rgb"}  # fmt: skip
 
 
 def _fails_cleanly(arguments, expected):
@@ -58,7 +63,7 @@ CASES = {
     "inference": [
         (["--weights", "{root}/absent.keras", "--input", "{dataset}/data/02/rgb", "--camera", "1,1,1,1", "--output", "{root}/o1"],
          "--weights {root}/absent.keras"),
-        (["--weights", "{keras}", "--input", "{video}", "--camera", "1,1,1,1", "--models-info",
+        (["--weights", "{keras}", "--input", "{images}", "--camera", "1,1,1,1", "--models-info",
           "{dataset}/models/models_info.yml", "--output", "{root}/o2"], "truncated.keras"),
         (["--weights", "{keras}", "--input", "{video}", "--camera", "1,1,1,1", "--output", "{precious}"], "{precious}"),
     ],
@@ -102,17 +107,131 @@ def test_bad_input_fails_with_one_clear_line(files, command, index):
     _untouched(files)
 
 
-def test_inference_names_a_video_it_cannot_open(files, tmp_path):
-    """The video-opening error, with a model that loads (a fresh one, saved as .keras)."""
-    import model as model_lib
+# Refused in the parser, or by a cheap check of a path, before TensorFlow is imported. {w}: a weights
+# path that is never opened (the refusal comes first).
+EARLY_CASES = {
+    "evaluate": [
+        (["--weights", "{w}", "--score-threshold", "1.5", "occlusion", "{dataset}"],
+         "argument --score-threshold: 1.5 is not in [0, 1]"),
+        (["--weights", "{w}", "--score-threshold", "-0.2", "occlusion", "{dataset}"],
+         "argument --score-threshold: -0.2 is not in [0, 1]"),
+        (["--weights", "{w}", "--input-size", "100", "occlusion", "{dataset}"],
+         "argument --input-size: 100 is not a positive multiple of 128"),
+        (["--weights", "{w}", "--threads", "0", "occlusion", "{dataset}"], "argument --threads: 0 threads: give 1 or more"),
+        (["--weights", "{w}", "--phi", "8", "occlusion", "{dataset}"], "argument --phi: invalid choice: 8"),
+        (["--weights", "{w}", "--score-bop-results", "{root}/results.csv", "bop", "{dataset}"],
+         "--score-bop-results scores a results file and runs no model: --weights would be ignored"),
+        (["--weights", "{onnx}", "occlusion", "{root}/absent"], "occlusion {root}/absent: no such file or folder"),
+        (["--weights", "{root}/absent.onnx", "occlusion", "{dataset}"], "--weights {root}/absent.onnx: no such file"),
+        (["--weights", "{w}", "linemod", "{dataset}", "--object-id", "0"], "argument --object-id: 0 must be at least 1"),
+        (["--weights", "{w}", "bop", "{dataset}", "--min-visible-fraction", "1.5"],
+         "argument --min-visible-fraction: 1.5 is not in [0, 1]"),
+        (["--weights", "{w}", "bop", "{dataset}", "--object-ids", "1,1"],
+         "argument --object-ids: expected distinct BOP object ids >= 1, got '1,1'"),
+    ],
+    "inference": [
+        (["--weights", "{w}", "--input", "{images}", "--score-threshold", "1.5"],
+         "argument --score-threshold: 1.5 is not in [0, 1]"),
+        (["--weights", "{w}", "--input", "{images}", "--max-frames", "-1"], "argument --max-frames: -1 must be at least 1"),
+        (["--weights", "{w}", "--input", "{images}", "--translation-scale", "0"],
+         "argument --translation-scale: 0 must be a positive number"),
+        (["--weights", "{w}", "--input", "{images}", "--threads", "-2"], "argument --threads: -2 threads: give 1 or more"),
+        (["--weights", "{w}", "--input", "{images}", "--camera", "-286,1,1,1"],
+         "argument --camera: -286,1,1,1 starts with '-' and reads as an option: write --camera=-286,1,1,1"),
+        (["--weights", "{w}", "--input", "{video}", "--camera", "1,1,1,1", "--output", "{root}/out_video"],
+         "--input {video}: cannot open video"),
+        (["--weights", "{w}", "--input", "97", "--camera", "1,1,1,1", "--output", "{root}/out_camera"],
+         "--input 97: cannot open camera"),
+        (["--weights", "{w}", "--input", "{root}/absent.mp4", "--camera", "1,1,1,1", "--output", "{root}/out_absent"],
+         "--input {root}/absent.mp4: no such folder or file"),
+        (["--weights", "{w}", "--input", "{images}", "--camera", "1,1,1,1", "--max-frames", "3", "--output",
+          "{root}/out_frames"], "--max-frames is for a video or camera"),
+    ],
+    "export": [
+        (["--weights", "{w}", "--format", "onnx", "--score-threshold", "1.5"], "argument --score-threshold: 1.5 is not in [0, 1]"),
+        (["--weights", "{w}", "--format", "onnx", "--score-threshold", "-0.2"], "argument --score-threshold: -0.2 is not in [0, 1]"),
+        (["--weights", "{w}", "--format", "openvino", "--precision", "int8", "--calibration-size", "0", "occlusion",
+          "{dataset}"], "argument --calibration-size: 0 must be at least 1"),
+        (["--weights", "{onnx}", "--format", "onnx", "--output", "{root}/out_export.onnx"],
+         ("--weights {onnx}: export.py takes Keras weights (.weights.h5, .keras, or the original EfficientPose's "
+          ".h5), not an ONNX model")),
+    ],
+    "benchmark": [
+        (["--warmup", "-1", "--output", "{root}/out_bench"], "argument --warmup: -1 must be 0 or more"),
+        (["--runs", "0", "--output", "{root}/out_bench"], "argument --runs: 0 must be at least 1"),
+        (["--objects", "100", "--output", "{root}/out_bench"], "argument --objects: 100 is not in [1, 99]"),
+        (["--throughput-batch", "-1", "--output", "{root}/out_bench"], "argument --throughput-batch: -1 must be 0 or more"),
+        (["--weights", "{onnx}", "--output", "{root}/out_bench"], "benchmark.py takes Keras weights"),
+        (["--image", "{root}/absent.png", "--output", "{root}/out_bench"], "--image {root}/absent.png: no such file"),
+        (["--image", "{text}", "--output", "{root}/out_bench"], "--image {text}: unreadable image"),
+    ],
+    "debug": [
+        (["--num-images", "0", "occlusion", "{dataset}"], "argument --num-images: 0 must be at least 1"),
+        (["--num-images", "-5", "occlusion", "{dataset}"], "argument --num-images: -5 must be at least 1"),
+        (["--input-size", "100", "occlusion", "{dataset}"], "argument --input-size: 100 is not a positive multiple of 128"),
+        (["occlusion", "{dataset}", "--input-size", "100"], "argument --input-size: 100 is not a positive multiple of 128"),
+        (["--seed", "-1", "occlusion", "{dataset}"], "argument --seed: -1 is not in [0, 4294967295]"),
+        (["--training-step", "--weights", "{onnx}", "--images", "0000", "--out", "{root}/out_step", "occlusion",
+          "{dataset}"], "debug.py --training-step takes Keras weights"),
+    ],
+    "synthesize": [
+        (["--out", "{root}/out_synth", "--width", "0"], "argument --width: 0 must be at least 1"),
+        (["--out", "{root}/out_synth", "--height", "-50"], "argument --height: -50 must be at least 1"),
+        (["--out", "{root}/out_synth", "--num-images", "0"], "argument --num-images: 0 must be at least 1"),
+        (["--out", "{root}/out_synth", "--train-fraction", "1.5"], "argument --train-fraction: 1.5 is not in [0, 1]"),
+        (["--out", "{root}/out_synth", "--max-rotation-deg", "200"], "argument --max-rotation-deg: 200 is not in [0, 180]"),
+        (["--out", "{root}/out_synth", "--min-depth", "900", "--max-depth", "600"], "--min-depth 900 is beyond --max-depth 600"),
+        (["--out", "{root}/out_synth", "--blur", "-1"], "argument --blur: -1 must be 0 or a positive number"),
+        (["--out", "{root}/out_synth", "--model-scale", "0"], "argument --model-scale: 0 must be a positive number"),
+        (["--out", "{root}/out_synth", "--num-objects", "51"], "argument --num-objects: 51 is not in [1, 50]"),
+        (["--out", "{root}/out_synth", "--camera=0,500,80,60"], "the focal lengths fx, fy must be positive"),
+    ],
+    "convert_weights": [
+        (["{text}", "--phi", "0", "--num-classes", "0", "--output", "{root}/out.weights.h5"],
+         "argument --num-classes: 0 must be at least 1"),
+        (["{text}", "--phi", "0", "--num-classes", "2", "--object-ids", "1,x", "--output", "{root}/out.weights.h5"],
+         "argument --object-ids: expected comma-separated positive integer ids, got '1,x'"),
+    ],
+}
 
-    _, prediction_model = model_lib.build_EfficientPose(0, 2, input_size=128)
-    weights = tmp_path / "fresh.keras"
-    prediction_model.save(weights)
-    _fails_cleanly(["inference.py", "--weights", str(weights), "--input", str(files["video"]), "--camera",
-                    "572.4,573.6,325.3,242.0", "--models-info", str(files["dataset"] / "models" / "models_info.yml"),
-                    "--output", str(tmp_path / "out")], "clip.mp4: cannot open video")  # fmt: skip
-    assert not (tmp_path / "out").exists()
+# Runs a command's main through cli.run once per case in one process, then reports what was imported.
+_IN_PROCESS = """
+import contextlib, io, json, sys
+from core import cli
+import {module} as command
+cases, sys.argv = json.loads(sys.argv[1]), ["{module}.py"]
+results = []
+for argv in cases:
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr):
+        try:
+            cli.run(command.main, argv, "{module}.py")
+        except SystemExit as stop:
+            results.append([stop.code, stderr.getvalue()])
+print(json.dumps({{"results": results, "heavy": sorted(set(sys.modules) & {{"tensorflow", "keras"}})}}))
+"""
+
+
+@pytest.mark.parametrize("command", sorted(EARLY_CASES))
+def test_bad_numbers_and_paths_fail_before_tensorflow_loads(files, command):
+    """Each case: exit 1, the option and its range (or the path) named, no traceback; and in all of one
+    command's cases together neither TensorFlow nor Keras is imported, and no output is created."""
+    names = {key: str(value) for key, value in files.items()} | {"w": str(files["root"] / "never_read.weights.h5")}
+    cases = [([argument.format(**names) for argument in arguments], expected.format(**names))
+             for arguments, expected in EARLY_CASES[command]]  # fmt: skip
+    result = subprocess.run([sys.executable, "-c", _IN_PROCESS.format(module=command),
+                             json.dumps([argv for argv, _ in cases])], cwd=REPO_ROOT, capture_output=True, text=True,
+                            timeout=300, check=False)  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    for (argv, expected), (code, stderr) in zip(cases, report["results"]):
+        assert code == 1 and expected in stderr, (argv, code, stderr)
+        assert "Traceback" not in stderr, (argv, stderr)
+        assert any(line.startswith(f"{command}.py") for line in stderr.splitlines()), (argv, stderr)  # whose message
+    assert len(report["results"]) == len(cases)
+    assert report["heavy"] == [], f"{command}.py imported {report['heavy']} before refusing"
+    assert not [path.name for path in files["root"].iterdir() if path.name.startswith("out")]
+    _untouched(files)
 
 
 def test_debug_flag_shows_the_traceback(files):

@@ -70,9 +70,10 @@ def test_training_step_refuses_incomplete_or_unknown_input(lmo_sample, tmp_path,
     with pytest.raises(SystemExit):
         debug.main(["--weights", "w.h5", *occlusion])
     assert "options of --training-step" in capsys.readouterr().err
-    with pytest.raises(FileNotFoundError, match="missing.weights.h5: file not found"):
+    with pytest.raises(FileNotFoundError, match="--weights .*missing.weights.h5: no such file or folder"):
         debug.main(["--training-step", "--weights", str(tmp_path / "missing.weights.h5"), "--images", "0003",
                     "--out", str(tmp_path / "out"), *occlusion])  # fmt: skip
+    assert not (tmp_path / "out").exists()
 
 
 def test_unknown_image_id_names_the_id_and_the_folder(lmo_sample, tmp_path):
@@ -157,3 +158,26 @@ def test_derived_original_names_port_back_for_another_phi():
         assert ported == layer_of[id(variable)], name
     assert any("iterative-rotation-sub-1-2-gn-7" in name for _, name in names)  # step 2, conv 3, P7
     assert any(name == "fpn_cells/cell_5/fnode7/op_after_combine12/bn/moving_variance:0" for _, name in names)
+
+
+def test_repeated_ids_in_the_split_file_are_named_in_a_warning(tmp_path, capsys):
+    """train.txt listing an image twice: debug.py draws what train.py reads (the image twice) and says so."""
+    import synthesize
+
+    root = tmp_path / "data"
+    synthesize.synthesize(root, layout="occlusion", num_objects=2, num_images=2, seed=0, train_fraction=0.5,
+                          width=160, height=120)  # fmt: skip
+    split = root / "data" / "02" / "train.txt"
+    listed = split.read_text().split()
+    assert len(listed) == 1
+    split.write_text(f"{listed[0]}\n{listed[0]}\n")
+    written = debug.main(["--out", str(tmp_path / "out"), "--num-images", "2", "--input-size", "128", "--no-augment",
+                          "occlusion", str(root)])  # fmt: skip
+    assert [path.rsplit("/", 1)[-1] for path in written] == ["0000_raw.png", "0000_network.png", "0001_raw.png",
+                                                            "0001_network.png"]  # fmt: skip
+    err = capsys.readouterr().err
+    assert f"warning: {split} lists 1 image id(s) more than once ({int(listed[0]):04d})" in err
+    split.write_text(f"{listed[0]}\n")
+    debug.main(["--out", str(tmp_path / "out2"), "--num-images", "1", "--input-size", "128", "--no-augment",
+                "occlusion", str(root)])  # fmt: skip
+    assert "more than once" not in capsys.readouterr().err

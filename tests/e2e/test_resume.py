@@ -1,4 +1,5 @@
-"""--resume after SIGKILL in the middle of an epoch (a real subprocess)."""
+"""--resume after SIGKILL in the middle of an epoch (a real subprocess): the killed run's lock is stale
+and taken over, and the log keeps one header."""
 import csv
 import json
 import os
@@ -12,6 +13,7 @@ import pytest
 import synthesize
 import train
 import training
+from training.lock import LOCK_FILENAME
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 STEPS = 4
@@ -82,9 +84,13 @@ def test_resume_after_sigkill_continues_from_last_epoch(tmp_path, capsys):
     best = run_dir / "phi_0_linemod_best_ADD.weights.h5"
     assert best.is_file()
     assert not list(run_dir.glob(".tmp_*"))  # or only a partial temporary file, never a partial checkpoint
+    assert (run_dir / LOCK_FILENAME).is_file()  # the kill left the lock behind
 
     history = train.main(["--resume", str(run_dir), *argv])
-    output = capsys.readouterr().out
+    captured = capsys.readouterr()
+    output = captured.out
+    assert "taking over the stale lock of a training that no longer runs" in captured.err
+    assert not (run_dir / LOCK_FILENAME).exists()
     assert f"Resuming after epoch 1: step {STEPS}, learning rate {LEARNING_RATE * STEPS / WARMUP_STEPS:.3g}" in output
     assert history.epoch == [1, 2]
     final = _state(run_dir)
@@ -92,5 +98,6 @@ def test_resume_after_sigkill_continues_from_last_epoch(tmp_path, capsys):
     assert final["learning_rate"] == pytest.approx(LEARNING_RATE)  # warm-up finished at step 10
     assert best.is_file()
     with open(run_dir / "training_log.csv", newline="", encoding="utf-8") as file:
-        epochs = [int(row["epoch"]) for row in csv.DictReader(file)]
-    assert epochs == [0, 1, 2]
+        lines = list(csv.reader(file))
+    assert [int(line[0]) for line in lines[1:]] == [0, 1, 2]
+    assert all(len(line) == len(lines[0]) for line in lines) and "ADD" in lines[0]

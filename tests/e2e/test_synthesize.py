@@ -456,3 +456,46 @@ def test_bad_options_raise_clear_errors(tmp_path):
         synthesize.synthesize(
             tmp_path / "d", num_objects=1, num_images=1, width=64, height=48, min_depth=50, max_depth=60
         )
+
+
+def test_the_python_api_refuses_an_image_without_pixels(tmp_path):
+    for width, height in ((0, 120), (160, -50)):
+        with pytest.raises(ValueError, match=f"width and height must be whole numbers of pixels >= 1, got {width}, {height}"):
+            synthesize.synthesize(tmp_path / "none", num_images=1, width=width, height=height)
+    assert not (tmp_path / "none").exists()
+
+
+def _cube_models(path, vertex_scale, diameter_scale):
+    """A 100 mm cube as obj_000001.ply with its vertices times ``vertex_scale`` and a models_info.json
+    whose diameter (the cube's, 100·√3 mm) is times ``diameter_scale``."""
+    from generators.object_models import write_ply
+
+    mesh = synthesize._box((0, 0, 0), (50.0,) * 3, [(200, 50, 50)] * 6, ["ramp"], 2, np.random.default_rng(0))
+    path.mkdir()
+    write_ply(path / "obj_000001.ply", mesh.points * vertex_scale, mesh.faces)
+    diameter = 100.0 * np.sqrt(3) * diameter_scale
+    box = {f"min_{axis}": -50.0 * diameter_scale for axis in "xyz"} | {f"size_{axis}": 100.0 * diameter_scale
+                                                                        for axis in "xyz"}  # fmt: skip
+    (path / "models_info.json").write_text(json.dumps({"1": {"diameter": diameter, **box}}))
+    return path, diameter
+
+
+def test_a_model_in_micrometres_is_named_with_its_diameter_and_the_model_scale_that_fixes_it(tmp_path, capsys):
+    small = ["--num-images", "1", "--width", "160", "--height", "120", "--quiet"]
+    # The PLY in micrometres, its models_info in mm: the two disagree 1000 times.
+    mixed, diameter = _cube_models(tmp_path / "mixed", 1000.0, 1.0)
+    with pytest.raises(SystemExit):
+        synthesize.main(["--out", str(tmp_path / "a"), "--models", str(mixed), *small])
+    message = capsys.readouterr().err.strip().splitlines()[-1]
+    assert str(mixed / "obj_000001.ply") in message and str(mixed / "models_info.json") in message
+    assert f"diameter {diameter:.6g} mm: 1000 times larger" in message and "--model-scale 0.001" in message
+    # Both in micrometres: a diameter of 173 m, and the scale that brings it back to 173.2 mm.
+    micro, diameter = _cube_models(tmp_path / "micro", 1000.0, 1000.0)
+    with pytest.raises(SystemExit):
+        synthesize.main(["--out", str(tmp_path / "b"), "--models", str(micro), *small])
+    message = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"diameter {diameter:.6g} mm (173 m) is huge" in message
+    assert "--model-scale 0.001 makes it 173.2 mm" in message
+    summary = synthesize.main(["--out", str(tmp_path / "c"), "--models", str(micro), "--model-scale", "0.001", *small])
+    assert summary["objects"][0]["diameter"] == pytest.approx(100.0 * np.sqrt(3))
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -114,9 +114,9 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(runs, datasets):
 def test_unwritable_snapshot_path_fails_before_reading_data(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    missing_dataset = str(tmp_path / "no_such_dataset")
+    not_a_dataset = str(tmp_path)  # a folder (checked before TensorFlow loads) but no dataset: reading it would fail
     with pytest.raises(training.SnapshotPathError, match="--snapshot-path"):
-        train.main(["--snapshot-path", str(blocker / "snapshots"), "occlusion", missing_dataset])
+        train.main(["--snapshot-path", str(blocker / "snapshots"), "occlusion", not_a_dataset])
 
 
 def test_recipe_sets_defaults_and_explicit_options_win(datasets):
