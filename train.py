@@ -91,7 +91,7 @@ def build_parser():
     """The argument parser (dataset subcommands from ``generators``)."""
     import generators
 
-    parser = argparse.ArgumentParser(
+    parser = cli.ArgumentParser(
         description="Train EfficientPose on a Linemod, Occlusion or BOP dataset.",
         epilog="Recipes: " + recipe_help(),
     )

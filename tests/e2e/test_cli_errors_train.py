@@ -166,6 +166,7 @@ RANGE_CASES = [
     (["--time-budget", "0"], "argument --time-budget: 0 must be a positive number"),
     (["--max-eval-images", "0"], "argument --max-eval-images: 0 must be at least 1"),
     (["--bn-momentum", "2"], "argument --bn-momentum: 2 is not in [0, 1)"),
+    (["--lr", "-1e-4"], "argument --lr: -1e-4 starts with '-' and reads as an option: write --lr=-1e-4"),
     (["--bn-momentum", "1"], "argument --bn-momentum: 1 is not in [0, 1)"),
     (["--lr", "0"], "argument --lr: 0 must be a positive number"),
     (["--lr", "-0.001"], "argument --lr: -0.001 must be a positive number"),
