@@ -11,6 +11,7 @@ Example:
 import importlib.util
 import os
 import shutil
+import signal
 import sys
 import tempfile
 
@@ -117,14 +118,27 @@ class RunFolders(keras.callbacks.Callback):
         except BaseException:
             self._undo()
             raise
+        self._previous_handler = _set_sigint(self._on_interrupt)
         return self
 
     def __exit__(self, kind, error, traceback):
+        if getattr(self, "_previous_handler", None) is not None:
+            _set_sigint(self._previous_handler)
+            self._previous_handler = None
         if error is not None and not self.started:
             self._undo()
         else:
             self._release()
         return False
+
+    def _on_interrupt(self, signum, frame):
+        """Ctrl-C: the same clean-up as any error (a run not yet started leaves nothing, the lock is
+        released), then exit 130 at once. No KeyboardInterrupt is raised through TensorFlow: one
+        raised while it traces the graph can crash the interpreter (a segfault, 1 in 10 tries)."""
+        sys.stdout.flush()
+        print("\ntrain.py: interrupted", file=sys.stderr, flush=True)
+        self.__exit__(KeyboardInterrupt, KeyboardInterrupt(), None)
+        os._exit(130)
 
     def on_epoch_end(self, epoch, logs=None):
         self.started = True
@@ -268,3 +282,11 @@ def dataset_path(args):
         if getattr(args, name, None):
             return getattr(args, name)
     return ""
+
+
+def _set_sigint(handler):
+    """Installs ``handler`` for SIGINT and returns the previous one (None outside the main thread)."""
+    try:
+        return signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread: Python lets only the main thread set handlers
+        return None

@@ -252,3 +252,31 @@ def test_help_explains_overwrite_and_the_tensorboard_folder(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "--overwrite replace the run in --snapshot-path" in text
     assert "TensorBoard log folder; '' disables it (default: <snapshot-path>/tensorboard)" in text
+
+
+def test_ctrl_c_while_the_graph_is_traced_exits_130_and_leaves_nothing(data, tmp_path):
+    """SIGINT during the first step's tracing: exit 130 with one line, no traceback, no folder left."""
+    import signal
+    import time
+
+    snapshot = tmp_path / "run"
+    process = subprocess.Popen(
+        [sys.executable, "train.py", "--steps", "1", "--epochs", "1", "--input-size", "128", "--batch-size", "1",
+         "--no-evaluation", "--workers", "1", "--snapshot-path", str(snapshot), "occlusion", data["occlusion"]],
+        cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    try:
+        for line in process.stdout:  # the model is built: fit traces the graph next (tens of seconds)
+            if line.startswith("Building the model"):
+                break
+        time.sleep(8)
+        assert process.poll() is None, "the run ended before it could be interrupted"
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, (process.returncode, stderr[-2000:])
+    assert "interrupted" in stderr and "Traceback" not in stderr, stderr[-2000:]
+    assert not snapshot.exists()
