@@ -285,7 +285,10 @@ def dataset_path(args):
 
 
 def _set_sigint(handler):
-    """Installs ``handler`` for SIGINT and returns the previous one (None outside the main thread)."""
+    """Installs ``handler`` for SIGINT and returns the previous one (None outside the main thread, or
+    where SIGINT is ignored, as for a shell script's background job: that stays so)."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        return None
     try:
         return signal.signal(signal.SIGINT, handler)
     except ValueError:  # not the main thread: Python lets only the main thread set handlers
