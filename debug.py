@@ -315,18 +315,18 @@ def write_images(args, settings):
     warn_repeated_ids(generator)
     if args.images:
         from training.step import image_indices
-
         indices = image_indices(generator, args.images, args.split)
     else:
         indices = range(min(args.num_images, generator.size()))
+    from training import coverage  # Keras: loaded with the generator by now
+    coverage.print_report(generator)  # can the anchors see the objects? (the split, without augmentation)
     # Written beside the target and moved into place when complete: a failed run keeps the old output.
     with outputs.atomic_output(args.out, is_previous_output, args.overwrite, option="--out") as folder:
         os.makedirs(folder)
         written = []
         for image_index in indices:
             sample = generator.load_sample(image_index)
-            raw_path = os.path.join(folder, f"{image_index:04d}_raw.png")
-            network_path = os.path.join(folder, f"{image_index:04d}_network.png")
+            raw_path, network_path = (os.path.join(folder, f"{image_index:04d}{end}") for end in DEBUG_IMAGE_SUFFIXES)
             write_rgb(raw_path, draw_raw(sample, generator))
             network_image, num_positive = draw_network(sample, generator)
             write_rgb(network_path, network_image)

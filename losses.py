@@ -24,7 +24,7 @@ from core.anchors import (
     SYMMETRIC_COLUMN,
     TRANSLATION_COLUMNS,
 )
-from core.config import LOSS_WEIGHTS  # paper eq. 12
+from core.config import LOSS_WEIGHTS, TRANSFORMATION_LOSS_FORMS  # paper eq. 12; the loss forms
 
 PACKAGE = "EfficientPose"
 
@@ -192,12 +192,14 @@ class TransformationLoss(keras.losses.Loss):
 
     ADD (paper eq. 9): mean over the M points of |(R̂ p + t̂) − (R p + t)|.
     ADD-S (eq. 10), for anchors flagged symmetric: each transformed point is matched to the
-    closest target point instead. Both are in the dataset unit and averaged over the positive
+    closest target point instead. With ``form="separate"`` the estimated points take the target
+    translation, and |t̂ − t| is added (see :data:`TRANSFORMATION_LOSS_FORMS`). Both are in the dataset unit and averaged over the positive
     anchors; negative and ignored anchors are gathered away first, so nothing of size A·M is
     built, and with no positives the loss is 0.
 
     Args:
         model_points (np.ndarray | list): (C, M, 3) model points per class, dataset unit.
+        form (str): one of :data:`TRANSFORMATION_LOSS_FORMS` ("add", the paper's, by default).
         name (str): loss name.
         **kwargs: ``keras.losses.Loss`` arguments.
 
@@ -206,8 +208,11 @@ class TransformationLoss(keras.losses.Loss):
         y_pred: (B, A, 6) axis-angle (radians) then translation (dataset unit).
     """
 
-    def __init__(self, model_points, name="transformation", **kwargs):
+    def __init__(self, model_points, form="add", name="transformation", **kwargs):
         super().__init__(name=name, **kwargs)
+        if form not in TRANSFORMATION_LOSS_FORMS:
+            raise ValueError(f"TransformationLoss: form must be one of {TRANSFORMATION_LOSS_FORMS}, got {form!r}")
+        self.form = form
         points = np.asarray(model_points, dtype=np.float32)
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"TransformationLoss: model_points must be (C, M, 3), got {points.shape}")
@@ -223,8 +228,10 @@ class TransformationLoss(keras.losses.Loss):
 
         classes = ops.cast(targets[:, CLASS_COLUMN], "int32")
         points = ops.take(ops.convert_to_tensor(self.model_points, dtype=y_pred.dtype), classes, axis=0)
-        estimated = self._transform(points, estimates[:, 0:3], estimates[:, 3:6])
-        target = self._transform(points, targets[:, ROTATION_COLUMNS], targets[:, TRANSLATION_COLUMNS])
+        separate = self.form == "separate"
+        target_translations = targets[:, TRANSLATION_COLUMNS]
+        estimated = self._transform(points, estimates[:, 0:3], target_translations if separate else estimates[:, 3:6])
+        target = self._transform(points, targets[:, ROTATION_COLUMNS], target_translations)
 
         symmetric = tf.where(ops.equal(targets[:, SYMMETRIC_COLUMN], 1.0))[:, 0]
         symmetric_target = ops.take(target, symmetric, axis=0)
@@ -233,6 +240,8 @@ class TransformationLoss(keras.losses.Loss):
         target = tf.tensor_scatter_nd_update(target, symmetric[:, None], matched)
 
         per_anchor = ops.mean(_safe_norm(estimated - target), axis=-1)
+        if separate:
+            per_anchor = per_anchor + _safe_norm(estimates[:, 3:6] - target_translations)
         num_positive = ops.maximum(ops.cast(ops.shape(per_anchor)[0], y_pred.dtype), 1.0)
         return ops.sum(per_anchor) / num_positive
 
@@ -242,7 +251,7 @@ class TransformationLoss(keras.losses.Loss):
         return ops.einsum("pij,pmj->pmi", rotations, points) + translations[:, None, :]
 
     def get_config(self):
-        return {**super().get_config(), "model_points": self.model_points.tolist()}
+        return {**super().get_config(), "model_points": self.model_points.tolist(), "form": self.form}
 
 
 def focal(alpha=FOCAL_ALPHA, gamma=FOCAL_GAMMA):
@@ -255,13 +264,13 @@ def smooth_l1(sigma=SMOOTH_L1_SIGMA):
     return SmoothL1Loss(sigma=sigma)
 
 
-def transformation_loss(model_points):
-    """ADD / ADD-S transformation loss for (C, M, 3) model points."""
-    return TransformationLoss(model_points)
+def transformation_loss(model_points, form="add"):
+    """ADD / ADD-S transformation loss for (C, M, 3) model points (``form``: see TransformationLoss)."""
+    return TransformationLoss(model_points, form=form)
 
 
 def efficientpose_losses(model_points=None, alpha=FOCAL_ALPHA, gamma=FOCAL_GAMMA, sigma=SMOOTH_L1_SIGMA,
-                         loss_weights=None):
+                         loss_weights=None, transformation_form="add"):
     """Losses and weights to ``compile`` a training model with.
 
     Args:
@@ -271,6 +280,7 @@ def efficientpose_losses(model_points=None, alpha=FOCAL_ALPHA, gamma=FOCAL_GAMMA
         gamma (float): focal γ.
         sigma (float): smooth-L1 σ.
         loss_weights (dict | None): overrides of ``LOSS_WEIGHTS`` (paper eq. 12).
+        transformation_form (str): "add" (the paper's) or "separate" (:data:`TRANSFORMATION_LOSS_FORMS`).
 
     Returns:
         tuple[dict, dict]: ``loss`` and ``loss_weights`` keyed by the training model's outputs.
@@ -281,7 +291,7 @@ def efficientpose_losses(model_points=None, alpha=FOCAL_ALPHA, gamma=FOCAL_GAMMA
     """
     losses = {"classification": focal(alpha, gamma), "regression": smooth_l1(sigma)}
     if model_points is not None:
-        losses["transformation"] = transformation_loss(model_points)
+        losses["transformation"] = transformation_loss(model_points, transformation_form)
     weights = {**LOSS_WEIGHTS, **(loss_weights or {})}
     unknown = set(weights) - set(LOSS_WEIGHTS)
     if unknown:

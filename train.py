@@ -56,6 +56,7 @@ from core.config import (  # noqa: F401  (ADAM_CLIPNORM and the paper's defaults
     DEFAULT_STEPS,
     DEFAULT_WORKERS,
     LOSS_WEIGHTS,
+    TRANSFORMATION_LOSS_FORMS,
 )
 from training import lock
 from training.recipes import (
@@ -124,6 +125,10 @@ def build_parser():
              "decay to 1%% of --lr over the whole run after the warm-up (no plateau reduction)")
     add("--loss-weights", type=parse_loss_weights, default=dict(LOSS_WEIGHTS),
         help="name=value pairs over the paper's eq. 12 weights (default: " + ",".join(f"{name}={value:g}" for name, value in LOSS_WEIGHTS.items()) + ")")
+    add("--transformation-loss", choices=TRANSFORMATION_LOSS_FORMS, default="add",
+        help="add: the paper's ADD(-S) of the whole pose; separate: ADD(-S) of the rotation at the target "
+             "translation plus the translation's distance, an upper bound of ADD whose rotation gradient a "
+             "large translation error does not drown (learns rotation from scratch far sooner; default: %(default)s)")
     add("--epochs", type=cli.positive_int, default=DEFAULT_EPOCHS, help="number of epochs (default: %(default)s)")
     add("--steps", type=cli.positive_int, default=DEFAULT_STEPS, help="steps per epoch (default: %(default)s)")
     add("--eval-every", type=cli.positive_int, default=DEFAULT_EVAL_EVERY,
@@ -266,6 +271,7 @@ def main(argv=None):
 
 def _train(args, strategy, chief, folders):
     import training
+    from training import coverage
 
     resume_state = training.read_training_state(args.resume) if args.resume else None
     training.seed_everything(args)
@@ -280,6 +286,8 @@ def _train(args, strategy, chief, folders):
     monitor = training.monitored_metric(args, evaluation_generator)
     print(f"  {train_generator.size()} training images, {evaluation_generator.size()} {args.eval_split} images, "
           f"{train_generator.num_classes()} classes; input {training.input_size_of(args)}; checkpoint on {monitor}")
+    if chief:  # can the anchors see every class's objects? (training/coverage.py; seconds)
+        coverage.print_report(train_generator)
 
     print("Building the model...")
     training_model, prediction_model = training.build_training_models(args, strategy, train_generator)

@@ -66,3 +66,10 @@ DEFAULT_MAX_QUEUE_SIZE = 10
 # Loss weights of paper eq. 12: L = L_class + L_bbox + λ_rep · L_trans, λ_rep = 0.02 (the original
 # train.py's too). losses.efficientpose_losses uses them unless told otherwise.
 LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
+# Forms of the transformation loss (losses.TransformationLoss). "add": the paper's ADD(-S) of the
+# whole pose (eqs. 9, 10). "separate": ADD(-S) of the estimated rotation placed at the target
+# translation, plus the distance of the translations. By the triangle inequality it bounds ADD from
+# above, with the same minimum, but a translation error no longer drowns the rotation's gradient:
+# under ADD, while |Δt| is larger than what the rotation moves the points, every point's gradient
+# points along Δt, and for a centred model the rotation gradients of the points cancel out.
+TRANSFORMATION_LOSS_FORMS = ("add", "separate")

@@ -54,6 +54,12 @@ TARGET_KEYS = ("classification", "regression", "transformation")
 # this before scaling to the network input.
 EXCLUSIVE_TO_INCLUSIVE_BOX = np.array([0.0, 0.0, 1.0, 1.0])
 
+
+def input_boxes(bboxes, image_scale):
+    """The boxes the anchor targets are computed from: exclusive original-image boxes (N, 4) to
+    inclusive network-input pixels, float64 (compute_targets; training.coverage's report)."""
+    return (np.asarray(bboxes, dtype=np.float64).reshape(-1, 4) - EXCLUSIVE_TO_INCLUSIVE_BOX) * image_scale
+
 # --------------------------------------------------------------------------------------------
 # Preprocessing shared with inference
 # --------------------------------------------------------------------------------------------
@@ -353,8 +359,7 @@ class Generator(keras.utils.PyDataset):
         """Per-anchor targets of one image from annotations in original-image pixels."""
         scaled = {
             "labels": annotations["labels"],
-            "bboxes": (np.asarray(annotations["bboxes"], dtype=np.float64) - EXCLUSIVE_TO_INCLUSIVE_BOX)
-            * image_scale,
+            "bboxes": input_boxes(annotations["bboxes"], image_scale),
             "rotations": annotations["rotations"],
             "translations": annotations["translations"],
             "centers": project_centers(annotations["translations"], camera_matrix) * image_scale,

@@ -83,7 +83,9 @@ def _reference_distance(points, r_est, t_est, r_gt, t_gt, symmetric):
     return np.linalg.norm(estimated - target, axis=1).mean()  # ADD
 
 
-def _hand_built_case():
+def _hand_built_case(form="add"):
+    """Eight anchors of 2 images; the expected loss by the NumPy reference, per ``form``: "add" the
+    paper's ADD(-S), "separate" ADD(-S) of the rotation at the target translation + |t_est - t_gt|."""
     rng = np.random.default_rng(2)
     model_points = rng.normal(0, 40, (2, 60, 3)).astype("float32")
     rows, estimates, expected = [], [], []
@@ -95,8 +97,11 @@ def _hand_built_case():
         r_est, t_est = r_gt + rng.normal(0, 0.3, 3), t_gt + rng.normal(0, 20, 3)
         rows.append(_pose_target(r_gt, t_gt, symmetric, class_index, state))
         estimates.append(np.concatenate([r_est, t_est]))
-        if state == 1:
+        if state == 1 and form == "add":
             expected.append(_reference_distance(model_points[class_index], r_est, t_est, r_gt, t_gt, symmetric))
+        elif state == 1:
+            expected.append(_reference_distance(model_points[class_index], r_est, t_gt, r_gt, t_gt, symmetric)
+                            + np.linalg.norm(t_est - t_gt))
     y_true = np.array(rows, "float32").reshape(2, 4, 11)
     y_pred = np.array(estimates, "float32").reshape(2, 4, 6)
     return model_points, y_true, y_pred, float(np.mean(expected))
@@ -106,6 +111,35 @@ def test_transformation_loss_equals_numpy_add_and_adds():
     model_points, y_true, y_pred, expected = _hand_built_case()
     value = float(losses.transformation_loss(model_points)(y_true, y_pred))
     assert value == pytest.approx(expected, rel=1e-4)
+
+
+def test_separate_form_equals_numpy_and_bounds_add_from_above():
+    model_points, y_true, y_pred, expected = _hand_built_case("separate")
+    value = float(losses.transformation_loss(model_points, form="separate")(y_true, y_pred))
+    assert value == pytest.approx(expected, rel=1e-4)
+    assert value > _hand_built_case("add")[3]  # the triangle inequality, strict for these random poses
+    perfect = y_pred.copy()
+    perfect[..., :6] = y_true[..., :6]
+    assert float(losses.transformation_loss(model_points, form="separate")(y_true, perfect)) == pytest.approx(0.0, abs=1e-3)
+
+
+def test_separate_form_keeps_the_rotation_gradient_under_a_translation_error():
+    """A centred model, a 2° rotation error and a 60 mm translation error: under ADD every point's
+    gradient is nearly parallel to Δt and the rotation gradients of the points cancel (to first
+    order); the separate form keeps the rotation's own gradient, as large as without Δt."""
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], "float32")[None] * 50
+    y_true = np.array([[_pose_target([0.0, 0.0, 0.0], [0, 0, 800], 0, 0, 1)]], "float32")
+    small = np.deg2rad(2.0)
+
+    def rotation_gradient(form, translation_error):
+        y_pred = tf.Variable(np.array([[[small, 0, 0, translation_error, 0, 800]]], "float32"))
+        with tf.GradientTape() as tape:
+            value = losses.transformation_loss(corners, form=form)(y_true, y_pred)
+        return np.linalg.norm(tape.gradient(value, y_pred).numpy()[0, 0, :3])
+
+    no_error = rotation_gradient("add", 0.0)
+    assert rotation_gradient("separate", 60.0) == pytest.approx(no_error, rel=1e-3)
+    assert rotation_gradient("add", 60.0) < 0.1 * no_error
 
 
 def test_adds_is_below_add_for_symmetric_object():
@@ -155,6 +189,10 @@ def test_loss_configs_round_trip_and_weights():
         assert type(restored) is type(loss) and restored.get_config() == loss.get_config()
     assert losses.efficientpose_losses()[1] == {"classification": 1.0, "regression": 1.0}
     assert losses.LOSS_WEIGHTS["transformation"] == 0.02
+    separate = losses.efficientpose_losses(model_points, transformation_form="separate")[0]["transformation"]
+    assert keras.saving.deserialize_keras_object(keras.saving.serialize_keras_object(separate)).form == "separate"
+    with pytest.raises(ValueError, match="form must be one of"):
+        losses.transformation_loss(model_points, form="adds")
     with pytest.raises(ValueError, match="unknown loss_weights"):
         losses.efficientpose_losses(loss_weights={"rotation": 1.0})
     with pytest.raises(ValueError, match="model_points"):

@@ -58,6 +58,25 @@ def test_recipe_values_go_through_the_options_types():
                                                "loss_weights": {"transformation": 0.5}}})  # fmt: skip
 
 
+def test_the_custom_objects_demo_is_bounded_by_steps_and_its_poses_are_not_trivial():
+    """SCALE=demo of scripts/custom_objects.sh (issue 23): the cpu-custom recipe runs a fixed number of
+    steps; the rendered poses span >= 30° of rotation and >= 200 mm of depth within 600-1200 mm."""
+    import pathlib
+    import re
+
+    args = train.parse_args(["--recipe", "cpu-custom", "bop", "."])
+    assert args.time_budget is None
+    assert (args.epochs, args.steps, args.batch_size, args.input_size) == (26, 25, 8, 256)
+    script = (pathlib.Path(__file__).resolve().parents[1] / "scripts" / "custom_objects.sh").read_text()
+    assert "--time-budget" not in script
+    demo = script[script.index("\n  demo)"):script.index(";;", script.index("\n  demo)"))]
+    render = re.search(r'RENDER="\$\{RENDER:-(.*)\}"', demo).group(1)
+    value = {name: float(number) for name, number in re.findall(r"--([a-z-]+) ([0-9.]+)", render)}
+    assert value["max-rotation-deg"] >= 30
+    assert 600 <= value["min-depth"] and value["max-depth"] <= 1200 and value["max-depth"] - value["min-depth"] >= 200
+    assert 'RECIPE="${RECIPE:-cpu-custom}"' in demo
+
+
 def test_the_demo_is_bounded_by_steps_not_time():
     """make demo runs every epoch of its recipe on every machine: no time budget in the recipe or the script."""
     import pathlib

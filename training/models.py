@@ -89,9 +89,11 @@ def compile_model(training_model, generator, args):
     Args:
         training_model (keras.Model): the model to compile.
         generator: the training generator (its ``model_points_array()`` feeds the transformation loss).
-        args (argparse.Namespace): ``lr``, ``loss_weights`` and ``run_eagerly``.
+        args (argparse.Namespace): ``lr``, ``loss_weights``, ``run_eagerly`` and optionally
+            ``transformation_loss`` (the loss form; "add", the paper's, when absent).
     """
-    loss, loss_weights = losses.efficientpose_losses(generator.model_points_array(), loss_weights=args.loss_weights)
+    loss, loss_weights = losses.efficientpose_losses(generator.model_points_array(), loss_weights=args.loss_weights,
+                                                     transformation_form=getattr(args, "transformation_loss", "add"))
     training_model.compile(
         optimizer=FusedAdam(learning_rate=args.lr, clipnorm=ADAM_CLIPNORM),
         loss=loss,

@@ -60,7 +60,7 @@ def paper_recipe_options():
     The paper recipe changes none of train.py's defaults, which are these constants
     (core.config; tests/e2e/test_training_parity.py checks them against train.py's parser).
     """
-    return argparse.Namespace(lr=DEFAULT_LEARNING_RATE, loss_weights=dict(LOSS_WEIGHTS), no_freeze_bn=False,
+    return argparse.Namespace(lr=DEFAULT_LEARNING_RATE, loss_weights=dict(LOSS_WEIGHTS), transformation_loss="add", no_freeze_bn=False,
                               freeze_backbone=False, bn_momentum=None,
                               run_eagerly=True)  # one eager step computes what a traced one does, minus the tracing
 

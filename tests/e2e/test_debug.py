@@ -17,6 +17,20 @@ def test_debug_writes_raw_and_network_images(lmo_sample, tmp_path):
     assert raw.shape == (480, 640, 3) and network.shape == (256, 256, 3)
 
 
+def test_debug_prints_the_anchor_coverage_of_the_split(lmo_sample, tmp_path, capsys):
+    """At input 128 the LM-O objects (about 60 px of 640) are 12-25 px: every class is warned about."""
+    debug.main(["occlusion", str(lmo_sample / "linemod_preprocessed"), "--out", str(tmp_path / "occ"),
+                "--num-images", "1", "--input-size", "128", "--no-augment"])  # fmt: skip
+    captured = capsys.readouterr()
+    lines = captured.out.splitlines()
+    start = lines.index(next(line for line in lines if line.startswith("Anchor coverage (training split, 20 of 20")))
+    names = ["ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher"]
+    assert [line.split()[0] for line in lines[start + 2:start + 10]] == names
+    assert lines[start + 2].split()[:5] == ["ape", "20", "12", "[7–15]", "0%"]
+    assert "warning: class 'ape': 0% of 20 instances reach an anchor at IoU ≥ 0.5" in captured.err
+    assert "use --input-size 512 (median 47 px)" in captured.err
+
+
 def test_debug_overlay_sits_on_the_objects(lmo_sample, tmp_path):
     """Without augmentation, the drawn pixels (the difference to the photo) cluster on the objects."""
     root = lmo_sample / "bop"
