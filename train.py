@@ -100,7 +100,8 @@ def build_parser():
     add = parser.add_argument
     add("--recipe", choices=sorted(RECIPES), default="paper",
         help="named set of defaults (explicit options still win); 'cpu-demo' is the make-demo recipe "
-             "for CPUs from random initialisation, 'overfit' the learning benchmark's; default: paper")
+             "for CPUs from random initialisation, 'cpu-custom' the custom-objects demo's "
+             "(scripts/custom_objects.sh SCALE=demo), 'overfit' the learning benchmark's; default: paper")
     add("--phi", type=int, default=DEFAULT_PHI, choices=range(8), help="scaling coefficient φ (default: %(default)s)")
     add("--input-size", type=cli.input_size, default=None,
         help="square network input size, a multiple of 128 (default: the φ table's, 512 for φ=0)")

@@ -65,8 +65,10 @@ RECIPES = {
     "cpu-demo": {**_OVERFIT_RECIPE, "epochs": 14, "eval_every": 1},
     # SCALE=demo of scripts/custom_objects.sh (docs/custom_objects.md): 3 of the user's CAD models
     # rendered at 600-800 mm, within 30° of a canonical view, 600 training images; the cpu-demo
-    # settings for 26 epochs of 25 steps (650 steps of 8 images), evaluated every other epoch.
-    "cpu-custom": {**_OVERFIT_RECIPE, "epochs": 26, "eval_every": 2},
+    # settings for 26 epochs of 25 steps (650 steps of 8 images), evaluated every other epoch, with
+    # the separate transformation loss: over a 200 mm depth range the translation error stays large
+    # for long, and under the paper's ADD it drowns the rotation's gradient (losses.py).
+    "cpu-custom": {**_OVERFIT_RECIPE, "epochs": 26, "eval_every": 2, "transformation_loss": "separate"},
 }
 
 
