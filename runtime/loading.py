@@ -23,6 +23,7 @@ Example:
     >>> prediction_model = load_keras_model("phi_0_best.weights.h5")  # doctest: +SKIP
 """
 import os
+import sys
 
 import keras
 
@@ -131,9 +132,10 @@ def _build_from_weights(path, phi, num_classes, input_size, score_threshold, pos
         phi, num_classes = _original_file_settings(path, phi, num_classes)
     if config is not None:
         try:
-            config.cross_check(phi=phi, num_classes=num_classes, input_size=input_size)
+            config.cross_check(phi=phi, num_classes=num_classes)
         except run_config.RunConfigError as error:
             raise ModelLoadError(str(error)) from error
+        _warn_other_input_size(path, config.input_size, input_size)
         phi = config.phi if phi is None else phi
         num_classes = config.num_classes if num_classes is None else num_classes
         input_size = config.input_size if input_size is None else input_size
@@ -153,6 +155,18 @@ def _build_from_weights(path, phi, num_classes, input_size, score_threshold, pos
     except (WeightsUnavailableError, ValueError, OSError) as error:
         raise ModelLoadError(f"cannot load {path} as φ={phi} with {num_classes} classes: {error}") from error
     return prediction_model
+
+
+def _warn_other_input_size(path, trained, asked):
+    """The network is fully convolutional, so another input size loads the same weights; but the
+    depth is read from the objects' size in the network input, which scales with the input size."""
+    if asked is None or trained is None or int(asked) == int(trained):
+        return
+    ratio = int(asked) / int(trained)
+    print(f"warning: {path} was trained at input {trained} and runs at {asked}: an image is scaled {ratio:g}x "
+          f"more than in training, so the depths are right for images {ratio:g}x larger than the training "
+          f"images (e.g. 640x480 photos for a model trained on 320x240 renders with the same focal length) "
+          f"and wrong by that factor otherwise", file=sys.stderr)
 
 
 def _original_file_settings(path, phi, num_classes):

@@ -177,3 +177,24 @@ def test_a_runtimes_own_refusal_is_one_line_that_names_the_file(tmp_path):
     with pytest.raises(ModelLoadError, match=r"bad.xml: OpenVINO cannot load it: .*Bogus") as raised:
         load_predictor(tmp_path / "bad.xml")
     _one_line(raised)
+
+
+def test_another_input_size_loads_the_same_weights_with_a_warning_about_depth(tmp_path, capsys):
+    """Fully convolutional: weights trained at 128 run at 256 (the custom-objects demo evaluates its
+    320x240-trained model on 640x480 photos so). The warning gives the factor the depths assume."""
+    import model as model_lib
+
+    trained, _ = model_lib.build_EfficientPose(0, 1, input_size=128)
+    trained.save_weights(tmp_path / "m.weights.h5")  # as train.py writes them: the training model's
+    _info(tmp_path, input_size=128)
+    loaded = load_keras_model(tmp_path / "m.weights.h5", input_size=256)
+    assert tuple(loaded.inputs[0].shape[1:3]) == (256, 256)
+    trained_values = {w.path: w.numpy() for w in trained.weights}
+    shared = [w for w in loaded.weights if w.path in trained_values]
+    assert len(shared) > 300
+    for weight in shared:
+        np.testing.assert_array_equal(weight.numpy(), trained_values[weight.path])
+    warning = capsys.readouterr().err
+    assert "trained at input 128 and runs at 256" in warning and "images 2x larger" in warning
+    load_keras_model(tmp_path / "m.weights.h5")  # the recorded size: no warning
+    assert "warning" not in capsys.readouterr().err
