@@ -27,7 +27,7 @@ case "$SCALE" in
     # --run-eagerly: three steps do not repay the minute that compiling the training graph takes.
     RECIPE="${RECIPE:-cpu-demo}"
     TRAIN_SCALE="${TRAIN_SCALE:---input-size 128 --batch-size 2 --epochs 1 --steps 3 --no-evaluation --run-eagerly}"
-    REAL_INPUT_SIZE="${REAL_INPUT_SIZE:-}"  # the training input size
+    REAL_INPUT_SIZE="${REAL_INPUT_SIZE:-128}"  # the training input size
     ;;
   demo)
     OBJECT_IDS="${OBJECT_IDS:-1,5,6}"
@@ -70,8 +70,7 @@ stage "4/6 evaluate: ADD(-S) and the BOP19 average recall on the test split"
     --bop-results "$OUT/bop/" bop "$DATA" --test-split test
 if [ -n "${REAL_DATA:-}" ]; then
   stage "4b/6 evaluate on the real images of REAL_DATA (objects $OBJECT_IDS only)"
-  # shellcheck disable=SC2046  # the optional --input-size
-  "$PY" evaluate.py --weights "$WEIGHTS" --no-progress $([ -n "$REAL_INPUT_SIZE" ] && echo --input-size "$REAL_INPUT_SIZE") \
+  "$PY" evaluate.py --weights "$WEIGHTS" --no-progress --input-size "$REAL_INPUT_SIZE" \
       --output "$OUT/evaluation_real.json" --bop-results "$OUT/bop_real/" \
       bop "$REAL_DATA" --test-split test --object-ids "$OBJECT_IDS"
 fi

@@ -1,7 +1,7 @@
 """docs/custom_objects.md: the walk-through runs, as scripts/custom_objects.sh, at a tiny scale.
 
 The script renders 2 real LM-O models (24 images), trains 3 steps at input 128, evaluates (ADD(-S)
-and BOP19), runs inference on 2 rendered images and exports a SavedModel: about 2 minutes on 2
+and BOP19) on the rendered test split and on the real LM-O sample of the same 2 objects, runs inference on 2 rendered images and exports a SavedModel: about 2 minutes on 2
 cores. It skips when the LM-O sample is absent. A second test keeps the document and the script
 in step: every command of the document is a command of the script.
 """
@@ -37,7 +37,7 @@ def test_every_documented_command_is_in_the_script():
 
 def test_walk_through_script_runs_at_tiny_scale(lmo_sample, tmp_path):
     out = tmp_path / "walk"
-    environment = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3")
+    environment = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3", REAL_DATA=str(lmo_sample / "bop"))
     completed = subprocess.run(
         ["bash", str(SCRIPT), sys.executable, str(out), str(lmo_sample / "bop" / "models")],
         cwd=REPO_ROOT, env=environment, capture_output=True, text=True, timeout=SCRIPT_TIMEOUT_S, check=False,
@@ -51,6 +51,11 @@ def test_walk_through_script_runs_at_tiny_scale(lmo_sample, tmp_path):
     assert list((out / "debug").glob("*.png"))
     evaluation = json.loads((out / "evaluation.json").read_text())
     assert "ADD(-S)" in evaluation["average"] and "AR" in evaluation["bop19"]
+    # REAL_DATA: the real LM-O sample, restricted to the 2 rendered objects, in the same format.
+    real = json.loads((out / "evaluation_real.json").read_text())
+    assert sorted(real) == sorted(evaluation) and sorted(real["average"]) == sorted(evaluation["average"])
+    assert [entry["object_id"] for entry in real["per_object"].values()] == [1, 9]
+    assert real["average"]["num_instances"] == 39  # the sample's ape (20) and duck (19) instances
     header = (out / "bop").glob("*.csv").__next__().read_text().splitlines()[0]
     assert header == "scene_id,im_id,obj_id,score,R,t,time"
     detections = (out / "inference" / "detections.jsonl").read_text().splitlines()
