@@ -129,7 +129,7 @@ def build_parser():
     add("--transformation-loss", choices=TRANSFORMATION_LOSS_FORMS, default="add",
         help="add: the paper's ADD(-S) of the whole pose; separate: ADD(-S) of the rotation at the target "
              "translation plus the translation's distance, an upper bound of ADD whose rotation gradient a "
-             "large translation error does not drown (learns rotation from scratch far sooner; default: %(default)s)")
+             "large translation error does not drown (default: %(default)s)")
     add("--epochs", type=cli.positive_int, default=DEFAULT_EPOCHS, help="number of epochs (default: %(default)s)")
     add("--steps", type=cli.positive_int, default=DEFAULT_STEPS, help="steps per epoch (default: %(default)s)")
     add("--eval-every", type=cli.positive_int, default=DEFAULT_EVAL_EVERY,

@@ -67,7 +67,9 @@ RECIPES = {
     # rendered at 600-800 mm, within 30° of a canonical view, 600 training images; the cpu-demo
     # settings for 26 epochs of 25 steps (650 steps of 8 images), evaluated every other epoch, with
     # the separate transformation loss: over a 200 mm depth range the translation error stays large
-    # for long, and under the paper's ADD it drowns the rotation's gradient (losses.py).
+    # for long, and under the paper's ADD it drowns the rotation's gradient (core.config). Measured
+    # (docs/custom_objects.md): no clear difference from ADD over the first 10 epochs; the rotation
+    # stays near a constant guess with either within 650 steps.
     "cpu-custom": {**_OVERFIT_RECIPE, "epochs": 26, "eval_every": 2, "transformation_loss": "separate"},
 }
 
