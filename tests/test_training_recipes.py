@@ -73,7 +73,7 @@ def test_the_custom_objects_demo_is_bounded_by_steps_and_its_poses_are_not_trivi
     render = re.search(r'RENDER="\$\{RENDER:-(.*)\}"', demo).group(1)
     value = {name: float(number) for name, number in re.findall(r"--([a-z-]+) ([0-9.]+)", render)}
     assert value["max-rotation-deg"] >= 30
-    assert 600 <= value["min-depth"] and value["max-depth"] <= 1200 and value["max-depth"] - value["min-depth"] >= 200
+    assert value["min-depth"] >= 600 and value["max-depth"] <= 1200 and value["max-depth"] - value["min-depth"] >= 200
     assert 'RECIPE="${RECIPE:-cpu-custom}"' in demo
 
 
