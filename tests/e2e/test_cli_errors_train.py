@@ -254,6 +254,10 @@ def test_help_explains_overwrite_and_the_tensorboard_folder(capsys):
     assert "TensorBoard log folder; '' disables it (default: <snapshot-path>/tensorboard)" in text
 
 
+_WITH_DEFAULT_SIGINT = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                        "sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')")
+
+
 def test_ctrl_c_while_the_graph_is_traced_exits_130_and_leaves_nothing(data, tmp_path):
     """SIGINT during the first step's tracing: exit 130 with one line, no traceback, no folder left."""
     import signal
@@ -261,8 +265,11 @@ def test_ctrl_c_while_the_graph_is_traced_exits_130_and_leaves_nothing(data, tmp
 
     snapshot = tmp_path / "run"
     process = subprocess.Popen(
-        [sys.executable, "train.py", "--steps", "1", "--epochs", "1", "--input-size", "128", "--batch-size", "1",
-         "--no-evaluation", "--workers", "1", "--snapshot-path", str(snapshot), "occlusion", data["occlusion"]],
+        # A test suite started as a shell's background job (`make test &`, nohup) inherits SIGINT
+        # ignored, and train.py rightly keeps it so: the run gets Python's default handler first.
+        [sys.executable, "-c", _WITH_DEFAULT_SIGINT, "train.py", "--steps", "1", "--epochs", "1", "--input-size", "128",
+         "--batch-size", "1", "--no-evaluation", "--workers", "1", "--snapshot-path", str(snapshot),
+         "occlusion", data["occlusion"]],
         cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", "PYTHONUNBUFFERED": "1"},
     )  # fmt: skip
