@@ -192,10 +192,10 @@ class TransformationLoss(keras.losses.Loss):
 
     ADD (paper eq. 9): mean over the M points of |(R̂ p + t̂) − (R p + t)|.
     ADD-S (eq. 10), for anchors flagged symmetric: each transformed point is matched to the
-    closest target point instead. With ``form="separate"`` the estimated points take the target
-    translation, and |t̂ − t| is added (see :data:`TRANSFORMATION_LOSS_FORMS`). Both are in the dataset unit and averaged over the positive
+    closest target point instead. Both are in the dataset unit and averaged over the positive
     anchors; negative and ignored anchors are gathered away first, so nothing of size A·M is
-    built, and with no positives the loss is 0.
+    built, and with no positives the loss is 0. With ``form="separate"`` the estimated points take
+    the target translation, and |t̂ − t| is added (``core.config.TRANSFORMATION_LOSS_FORMS``).
 
     Args:
         model_points (np.ndarray | list): (C, M, 3) model points per class, dataset unit.

@@ -357,7 +357,8 @@ def add_model_options(parser, weights_help=WEIGHTS_HELP, include=MODEL_OPTIONS, 
     if "input_size" in include:
         group.add_argument("--input-size", type=input_size, metavar="S", **default,
                            help="network input side S of a weights file, a multiple of 128 (default: its "
-                                "training_info.json, else φ's: 512 at φ=0)")  # fmt: skip
+                                "training_info.json, else φ's: 512 at φ=0); another size than the trained one "
+                                "is allowed, with a warning: the depths then suit images scaled alike")  # fmt: skip
     if "score_threshold" in include:
         group.add_argument("--score-threshold", type=probability, help=score_threshold_help or SCORE_THRESHOLD_HELP,
                            **default)  # fmt: skip
