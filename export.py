@@ -72,7 +72,7 @@ def _parse_args(argv):
                         help="replace an existing --output that is not a previous export of this format "
                              "(without it such an output is refused and left untouched)")
     parser.add_argument("--no-verify", action="store_true", help="skip the parity check against Keras")
-    parser.add_argument("--verify-image", help="image for the parity check (default: reproducible noise)")
+    parser.add_argument("--verify-image", help="image for the parity check, e.g. one of your test images (default: reproducible smooth noise)")
     parser.add_argument("--precision", choices=PRECISIONS, default="f32",
                         help="f32 (default, every format); openvino only: bf16 (f32 weights, bf16 recorded as the "
                              "inference precision) or int8 (NNCF post-training quantisation on a dataset "

@@ -17,7 +17,7 @@ from runtime import benchmarking
 from runtime.detections import PARITY_RTOL, ParityError, compare_outputs
 from runtime.export.common import ExportError, is_previous_export
 from runtime.export.dispatch import export as export_model
-from runtime.export.verify import verify
+from runtime.export.verify import parity_inputs, verify
 from runtime.keras_predictors import KerasPredictor, set_score_threshold
 from runtime.loading import load_predictor
 from runtime.prediction import prepare_inputs
@@ -177,6 +177,23 @@ def test_verify_loads_the_export_back_and_refuses_a_different_model(calibrated, 
     finally:
         layer.set_weights(weights)
     assert not issubclass(ParityError, ExportError)  # verify turns the check's error into the export's
+
+
+def test_the_default_parity_image_is_smooth_noise_a_trained_model_does_not_saturate_on():
+    """A trained demo model on per-pixel uniform noise gave 100 detections at scores of exactly 1.0,
+    kept in an arbitrary order, and failed a correct SavedModel's check ("boxes differ by 1"). The
+    default image is noise on a 16-px grid, upsampled: neighbouring pixels differ by about 255 / 3 / 16
+    on average (per-pixel uniform noise: 255 / 3 = 85), in [0, 255], the same for the same seed."""
+    image, camera = parity_inputs(128)
+    again, _ = parity_inputs(128)
+    other, _ = parity_inputs(128, seed=1)
+    assert image.shape == (1, 128, 128, 3) and image.dtype == np.float32
+    assert image.min() >= 0.0 and image.max() <= 255.0 and image.std() > 20  # not a flat image
+    neighbour = np.abs(np.diff(image[0], axis=1)).mean()
+    assert 1.0 < neighbour < 12.0, neighbour
+    np.testing.assert_array_equal(image, again)
+    assert np.abs(image - other).mean() > 20
+    np.testing.assert_allclose(camera[0, 5], 128 / 640)  # image scale of the Linemod-sized camera
 
 
 def _inference_matches_keras(calibrated, path, output, extra=()):

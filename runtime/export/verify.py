@@ -8,6 +8,7 @@ Example:
     >>> verify(prediction_model, "model.onnx", "onnx")["detections"]  # doctest: +SKIP
     3
 """
+import cv2
 import numpy as np
 
 from core import geometry
@@ -17,9 +18,15 @@ from runtime.export.common import ExportError
 from runtime.keras_predictors import KerasPredictor, get_score_threshold
 from runtime.loading import load_predictor
 
+# The default parity image: uniform noise on a grid of one cell per PARITY_NOISE_CELL pixels,
+# upsampled bicubically. Per-pixel noise is far outside what a trained network has seen: a trained
+# model then fires everywhere with sigmoid scores saturated at exactly 1.0, whose order (and so NMS'
+# choice among them) is arbitrary on either runtime, and the check fails a correct export.
+PARITY_NOISE_CELL = 16
+
 
 def parity_inputs(input_size, seed=0, image=None):
-    """Inputs for the parity check: a given preprocessed image, or a reproducible random one.
+    """Inputs for the parity check: a given preprocessed image, or a reproducible smooth random one.
 
     Args:
         input_size (int): S.
@@ -27,11 +34,13 @@ def parity_inputs(input_size, seed=0, image=None):
         image (np.ndarray | None): (S, S, 3) float32 preprocessed image to use instead.
 
     Returns:
-        tuple: image (1, S, S, 3) float32, camera_parameters (1, 6) float32 (Linemod camera,
-        translation scale 1000, image scale S / 640).
+        tuple: image (1, S, S, 3) float32 in [0, 255], camera_parameters (1, 6) float32 (Linemod
+        camera, translation scale 1000, image scale S / 640).
     """
     if image is None:
-        image = np.random.default_rng(seed).uniform(0.0, 255.0, (input_size, input_size, 3))
+        cells = max(1, input_size // PARITY_NOISE_CELL)
+        coarse = np.random.default_rng(seed).uniform(0.0, 255.0, (cells, cells, 3)).astype(np.float32)
+        image = np.clip(cv2.resize(coarse, (input_size, input_size), interpolation=cv2.INTER_CUBIC), 0.0, 255.0)
     image_scale = input_size / geometry.LINEMOD_IMAGE_SIZE[0]
     camera = camera_parameters_vector(geometry.LINEMOD_CAMERA_MATRIX, image_scale, geometry.DEFAULT_TRANSLATION_SCALE)[None]
     return np.asarray(image, np.float32)[None], camera
