@@ -7,8 +7,8 @@
 # SCALE=ci (the default) is the tiny scale that tests/e2e/test_custom_objects.py runs in CI (2 LM-O
 # models, 24 images, 3 training steps at input 128): it checks that the commands work, not that the
 # model learns. SCALE=demo learns 3 models on 2 CPU cores (docs/custom_objects.md, "Demo scale"):
-# 660 images of a 320x240 centre crop of the LM-O camera at 600-800 mm, within 30° of a canonical
-# view, and the `cpu-custom` recipe (650 steps of 8 images at input 256, bounded by steps).
+# 2100 images (2000 training) of a 320x240 centre crop of the LM-O camera at 600-800 mm, within 30° of a canonical
+# view, and the `cpu-custom` recipe (2000 steps of 2 images at input 256, bounded by steps).
 # REAL_DATA=DIR (a BOP folder with the same object ids, e.g. ../shared/data/lmo_sample/bop) also
 # evaluates the model on those real images, restricted to OBJECT_IDS, into OUT/evaluation_real.json.
 # Any variable below can be set to override the scale's value.
@@ -31,12 +31,12 @@ case "$SCALE" in
     ;;
   demo)
     OBJECT_IDS="${OBJECT_IDS:-1,5,6}"
-    NUM_IMAGES="${NUM_IMAGES:-660}"
+    NUM_IMAGES="${NUM_IMAGES:-2100}"
     # A 320x240 centre crop of the LM-O camera (same focal length, principal point moved with the
     # crop): objects as large in pixels as in LM-O's 640x480 images, in a quarter of the pixels.
     # At input 256 (a 0.8 scale) the ape is 45-60 px, above the 32 px smallest anchor.
     CAMERA="${CAMERA:-572.4114,573.57043,165.2611,122.04899}"
-    RENDER="${RENDER:---width 320 --height 240 --train-fraction 0.909 --min-depth 600 --max-depth 800 --max-rotation-deg 30 --occlusion 0}"
+    RENDER="${RENDER:---width 320 --height 240 --train-fraction 0.9524 --min-depth 600 --max-depth 800 --max-rotation-deg 30 --occlusion 0}"
     RECIPE="${RECIPE:-cpu-custom}"
     TRAIN_SCALE="${TRAIN_SCALE:-}"
     # The real 640x480 images at input 512: the same 0.8 scale, so objects at a given depth have the
@@ -83,6 +83,7 @@ ls "$DATA"/test/000000/rgb/*.png | head -n 2 | xargs -I{} cp {} "$PHOTOS/"
     --models-info "$DATA/models/models_info.json" --output "$OUT/inference" --no-progress
 
 stage "6/6 export a SavedModel"
-"$PY" export.py --weights "$WEIGHTS" --format saved_model --output "$OUT/saved_model"
+"$PY" export.py --weights "$WEIGHTS" --format saved_model --output "$OUT/saved_model" \
+    --verify-image "$(ls "$PHOTOS"/*.png | head -n 1)"
 
 echo "custom objects walk-through done in ${SECONDS}s: $OUT"

@@ -20,20 +20,21 @@ elapsed() { local now; now=$(date +%s); echo "   ($((now - step_start)) s)"; ste
 
 echo "== 1/5 synthesise the dataset"
 rm -rf "$DATA"
-# Easy on purpose: rotations within 20° of an upright view, depths 390-410 mm, no forced occlusion,
-# 270 training and 30 test images (synthesis takes seconds; more images do not slow training).
-"$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 300 --seed 0 \
-    --train-fraction 0.9 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
+# Easy on purpose: rotations within 20° of an upright view, depths 390-410 mm, no forced occlusion.
+# 940 training and 60 test images: training sees each training image about once, where 270 images
+# seen three times each were learned by heart (docs/benchmarks.md); synthesis takes seconds.
+"$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 1000 --seed 0 \
+    --train-fraction 0.94 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
     --max-rotation-deg 20
 # The same dataset in the BOP layout (same seed and options: the same images, objects and poses).
 BOP_DATA="$OUT/dataset_bop"
 rm -rf "$BOP_DATA"
-"$PY" synthesize.py --out "$BOP_DATA" --layout bop --num-objects 3 --num-images 300 --seed 0 \
-    --train-fraction 0.9 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
+"$PY" synthesize.py --out "$BOP_DATA" --layout bop --num-objects 3 --num-images 1000 --seed 0 \
+    --train-fraction 0.94 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
     --max-rotation-deg 20 --quiet
 
 elapsed
-echo "== 2/5 train φ=0 (recipe cpu-demo: 14 epochs of 25 steps, evaluated after each)"
+echo "== 2/5 train φ=0 (recipe cpu-demo: 5 epochs of 100 steps of 2 images, evaluated after each)"
 "$PY" train.py --recipe cpu-demo --seed 0 --verbose 2 --snapshot-path "$SNAP" --overwrite \
     --tensorboard-dir "$OUT/tensorboard" --validation-image-save-path "$OUT/validation_images" \
     occlusion "$DATA"
@@ -41,14 +42,15 @@ WEIGHTS=$(ls "$SNAP"/phi_0_occlusion_best_*.weights.h5 | head -n 1)
 
 elapsed
 echo "== 3/5 evaluate"
+# One evaluation of the test split, on the BOP copy of the dataset (the same images and poses, so the
+# same ADD(-S) as on the Occlusion layout): every metric to evaluation.json, the ADD(-S) curve, and
+# the BOP19 results file (ADD(-S) and AR are printed). Then the file is scored on its own, as any
+# method's would be.
+BOP_DIR="$OUT/bop"
 "$PY" evaluate.py --weights "$WEIGHTS" --no-progress --output "$OUT/evaluation.json" \
-    --plot "$OUT/add_curve.png" occlusion "$DATA"
-# BOP19: the model's results file for the test split (ADD(-S) and AR are printed), then the file
-# scored on its own, as any method's would be.
-"$PY" evaluate.py --weights "$WEIGHTS" --no-progress --bop-results "$OUT/bop/" \
-    --output "$OUT/evaluation_bop.json" bop "$BOP_DATA" --test-split test
-"$PY" evaluate.py --score-bop-results "$OUT/bop/efficientpose_datasetbop-test.csv" \
-    bop "$BOP_DATA" --test-split test --output "$OUT/bop/scores.json"
+    --plot "$OUT/add_curve.png" --bop-results "$BOP_DIR/" bop "$BOP_DATA" --test-split test
+"$PY" evaluate.py --score-bop-results "$BOP_DIR/efficientpose_datasetbop-test.csv" \
+    bop "$BOP_DATA" --test-split test --output "$BOP_DIR/scores.json"
 
 elapsed
 echo "== 4/5 inference on the test images"
@@ -61,7 +63,9 @@ while read -r id; do cp "$DATA/data/02/rgb/$id.png" "$TEST_IMAGES/"; done < "$DA
 
 elapsed
 echo "== 5/5 export a SavedModel"
-"$PY" export.py --weights "$WEIGHTS" --format saved_model --output "$OUT/saved_model"
+# The export check compares the SavedModel with Keras on a test image (objects in view).
+"$PY" export.py --weights "$WEIGHTS" --format saved_model --output "$OUT/saved_model" \
+    --verify-image "$TEST_IMAGES/$(head -n 1 "$DATA/data/02/test.txt").png"
 elapsed
 end=$(date +%s)
 cat <<SUMMARY

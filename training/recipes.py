@@ -7,8 +7,8 @@ naming the recipe. ``--loss-weights``' type, :func:`parse_loss_weights`, lives h
 number types are ``core.cli``'s.
 
 Example:
-    >>> RECIPES["cpu-demo"]["epochs"]
-    14
+    >>> RECIPES["cpu-demo"]["epochs"], RECIPES["cpu-demo"]["batch_size"]
+    (5, 2)
 """
 import argparse
 import math
@@ -32,7 +32,7 @@ STRATEGIES = ("default", "mirrored", "multi-worker")
 # statistics and which stay so for fidelity (model._freeze). ``overfit`` and ``cpu-demo``
 # deliberately differ from it, because they start from random weights instead of the paper's
 # COCO-pretrained ones: EVERY batch norm trains (--no-freeze-bn) with momentum 0.9 instead of
-# 0.997, at input 256 instead of φ's 512, with 8 images per batch, a 10x learning rate with warm-up
+# 0.997, at input 256 instead of φ's 512, with 8 images per batch (cpu-demo: 2), a 10x learning rate with warm-up
 # and cosine decay, and no augmentation.
 _OVERFIT_RECIPE = {
     "lr": 1e-3,
@@ -57,20 +57,21 @@ RECIPES = {
     # batch and moving statistics agree.
     "overfit": _OVERFIT_RECIPE,
     # make demo (scripts/demo.sh): learn a small, easy synthetic Occlusion-layout dataset (3 objects,
-    # 270 training / 30 test images, rotations within 20° of an upright view, depth 390-410 mm) in
-    # 14 epochs of 25 steps, evaluated after every epoch. Bounded by steps, never by time: the same
-    # seed gives the same numbers on a slow and a fast machine (docs/benchmarks.md has what it
-    # reaches). Detection and the 2D centre are learned; rotation and depth only as coarsely as the
-    # narrow ranges let pass.
-    "cpu-demo": {**_OVERFIT_RECIPE, "epochs": 14, "eval_every": 1},
+    # 940 training / 60 test images, rotations within 20° of an upright view, depth 390-410 mm) in
+    # 5 epochs of 100 steps of 2 images, evaluated after every epoch. Bounded by steps, never by
+    # time: the same seed gives the same numbers on a slow and a fast machine. Batch 2 instead of 8:
+    # about 3x the updates in the same wall time (on 2 cores a step of 2 images costs about a third
+    # of one of 8); the batch norms' statistics of 2 images still match their moving averages (batch 1
+    # does not, see ``overfit``). docs/benchmarks.md has what each lever measured.
+    "cpu-demo": {**_OVERFIT_RECIPE, "batch_size": 2, "steps": 100, "epochs": 5, "eval_every": 1},
     # SCALE=demo of scripts/custom_objects.sh (docs/custom_objects.md): 3 of the user's CAD models
-    # rendered at 600-800 mm, within 30° of a canonical view, 600 training images; the cpu-demo
-    # settings for 26 epochs of 25 steps (650 steps of 8 images), evaluated every other epoch, with
-    # the separate transformation loss: over a 200 mm depth range the translation error stays large
-    # for long, and under the paper's ADD it drowns the rotation's gradient (core.config). Measured
-    # (docs/custom_objects.md): no clear difference from ADD over the first 10 epochs; the rotation
-    # stays near a constant guess with either within 650 steps.
-    "cpu-custom": {**_OVERFIT_RECIPE, "epochs": 26, "eval_every": 2, "transformation_loss": "separate"},
+    # rendered at 600-800 mm, within 30° of a canonical view, 2000 training images; cpu-demo's
+    # batch of 2 for 20 epochs of 100 steps (2000 steps, each training image seen twice), evaluated
+    # every other epoch, with the separate transformation loss: over a 200 mm depth range the
+    # translation error stays large for long, and under the paper's ADD it drowns the rotation's
+    # gradient (core.config). docs/custom_objects.md has what it reaches.
+    "cpu-custom": {**_OVERFIT_RECIPE, "batch_size": 2, "steps": 100, "epochs": 20, "eval_every": 2,
+                   "transformation_loss": "separate"},
 }
 
 

@@ -1,7 +1,7 @@
 """Demo scale of docs/custom_objects.md: LM-O models -> synthetic data -> training -> ADD(-S), synthetic and real.
 
 Runs ``SCALE=demo scripts/custom_objects.sh`` (3 LM-O models rendered at 600-800 mm within 30° of a
-canonical view, the ``cpu-custom`` recipe: 650 steps of 8 images at input 256) with REAL_DATA set
+canonical view, the ``cpu-custom`` recipe: 2000 steps of 2 images at input 256) with REAL_DATA set
 to the real LM-O sample, then prints one summary of both evaluations: ADD(-S) per object,
 detections, box mAP, translation and rotation errors and the BOP19 AR, with the wall time of each
 stage. Not run in CI (about 55 minutes on 2 cores):

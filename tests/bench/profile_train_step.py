@@ -1,6 +1,6 @@
 """Where a train step's time goes: TensorFlow's profiler over a few `train_on_batch` steps, by part.
 
-Builds the training model as train.py does (``--recipe cpu-demo`` by default: φ=0, input 256,
+Builds the training model as train.py does (``--recipe cpu-demo --batch-size 8`` by default: φ=0, input 256,
 batch 8, trainable batch norm; ``--paper`` for the paper recipe at 512, batch 1), traces and warms
 it up, then records ``--steps`` steps with ``tf.profiler`` and prints two tables from the recorded
 op events (the executor threads' op times, summed):
@@ -101,7 +101,7 @@ def main(argv=None):
                        check=True, cwd=REPO_ROOT)  # fmt: skip
     import train
 
-    recipe = [] if args.paper else ["--recipe", "cpu-demo"]
+    recipe = [] if args.paper else ["--recipe", "cpu-demo", "--batch-size", "8"]  # the figures of docs/benchmarks.md
     train_args = train.parse_args([*recipe, "--seed", "0", "--tensorboard-dir", "", "--snapshot-path",
                                    os.path.join(args.out, "snapshot"), "occlusion", root])  # fmt: skip
     import keras
