@@ -23,15 +23,18 @@ rm -rf "$DATA"
 # Easy on purpose: rotations within 20° of an upright view, depths 390-410 mm, no forced occlusion.
 # 940 training and 60 test images: training sees each training image about once, where 270 images
 # seen three times each were learned by heart (docs/benchmarks.md); synthesis takes seconds.
-"$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 1000 --seed 0 \
-    --train-fraction 0.94 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
-    --max-rotation-deg 20
-# The same dataset in the BOP layout (same seed and options: the same images, objects and poses).
+# The same dataset in the BOP layout (same seed and options: the same images, objects and poses),
+# written alongside on the second core (synthesis is single-threaded).
 BOP_DATA="$OUT/dataset_bop"
 rm -rf "$BOP_DATA"
 "$PY" synthesize.py --out "$BOP_DATA" --layout bop --num-objects 3 --num-images 1000 --seed 0 \
     --train-fraction 0.94 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
-    --max-rotation-deg 20 --quiet
+    --max-rotation-deg 20 --quiet &
+bop_synthesis=$!
+"$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 1000 --seed 0 \
+    --train-fraction 0.94 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
+    --max-rotation-deg 20
+wait "$bop_synthesis"
 
 elapsed
 echo "== 2/5 train φ=0 (recipe cpu-demo: 5 epochs of 100 steps of 2 images, evaluated after each)"
@@ -41,7 +44,16 @@ echo "== 2/5 train φ=0 (recipe cpu-demo: 5 epochs of 100 steps of 2 images, eva
 WEIGHTS=$(ls "$SNAP"/phi_0_occlusion_best_*.weights.h5 | head -n 1)
 
 elapsed
-echo "== 3/5 evaluate"
+echo "== 3/5 evaluate, with 4/5 inference on the test images alongside (its log follows)"
+# Inference reads only the weights and the test images, so it runs beside the evaluation: much of
+# each command's time is single-threaded start-up (imports, building and tracing the model).
+TEST_IMAGES="$OUT/test_images"
+rm -rf "$TEST_IMAGES"; mkdir -p "$TEST_IMAGES"
+while read -r id; do cp "$DATA/data/02/rgb/$id.png" "$TEST_IMAGES/"; done < "$DATA/data/02/test.txt"
+"$PY" inference.py --weights "$WEIGHTS" --input "$TEST_IMAGES" \
+    --camera-file "$DATA/data/02/info.yml" --models-info "$DATA/models/models_info.yml" \
+    --output "$OUT/inference" --no-progress > "$OUT/inference.log" 2>&1 &
+inference=$!
 # One evaluation of the test split, on the BOP copy of the dataset (the same images and poses, so the
 # same ADD(-S) as on the Occlusion layout): every metric to evaluation.json, the ADD(-S) curve, and
 # the BOP19 results file (ADD(-S) and AR are printed). Then the file is scored on its own, as any
@@ -51,15 +63,10 @@ BOP_DIR="$OUT/bop"
     --plot "$OUT/add_curve.png" --bop-results "$BOP_DIR/" bop "$BOP_DATA" --test-split test
 "$PY" evaluate.py --score-bop-results "$BOP_DIR/efficientpose_datasetbop-test.csv" \
     bop "$BOP_DATA" --test-split test --output "$BOP_DIR/scores.json"
-
-elapsed
-echo "== 4/5 inference on the test images"
-TEST_IMAGES="$OUT/test_images"
-rm -rf "$TEST_IMAGES"; mkdir -p "$TEST_IMAGES"
-while read -r id; do cp "$DATA/data/02/rgb/$id.png" "$TEST_IMAGES/"; done < "$DATA/data/02/test.txt"
-"$PY" inference.py --weights "$WEIGHTS" --input "$TEST_IMAGES" \
-    --camera-file "$DATA/data/02/info.yml" --models-info "$DATA/models/models_info.yml" \
-    --output "$OUT/inference" --no-progress
+status=0; wait "$inference" || status=$?
+echo "-- inference.py (log: $OUT/inference.log)"
+cat "$OUT/inference.log"
+[ "$status" -eq 0 ] || { echo "inference.py failed (exit $status)" >&2; exit "$status"; }
 
 elapsed
 echo "== 5/5 export a SavedModel"
