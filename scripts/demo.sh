@@ -25,15 +25,13 @@ rm -rf "$DATA"
 # seen three times each were learned by heart (docs/benchmarks.md); synthesis takes seconds.
 # The same dataset in the BOP layout (same seed and options: the same images, objects and poses),
 # written alongside on the second core (synthesis is single-threaded).
+SCENES=(--num-objects 3 --num-images 1000 --seed 0 --train-fraction 0.94 --width 320 --height 240
+        --min-depth 390 --max-depth 410 --occlusion 0 --max-rotation-deg 20)
 BOP_DATA="$OUT/dataset_bop"
 rm -rf "$BOP_DATA"
-"$PY" synthesize.py --out "$BOP_DATA" --layout bop --num-objects 3 --num-images 1000 --seed 0 \
-    --train-fraction 0.94 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
-    --max-rotation-deg 20 --quiet &
+"$PY" synthesize.py --out "$BOP_DATA" --layout bop "${SCENES[@]}" --quiet &
 bop_synthesis=$!
-"$PY" synthesize.py --out "$DATA" --layout occlusion --num-objects 3 --num-images 1000 --seed 0 \
-    --train-fraction 0.94 --width 320 --height 240 --min-depth 390 --max-depth 410 --occlusion 0 \
-    --max-rotation-deg 20
+"$PY" synthesize.py --out "$DATA" --layout occlusion "${SCENES[@]}"
 wait "$bop_synthesis"
 
 elapsed

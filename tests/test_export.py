@@ -180,7 +180,7 @@ def test_verify_loads_the_export_back_and_refuses_a_different_model(calibrated, 
 
 
 def test_the_default_parity_image_is_smooth_noise_a_trained_model_does_not_saturate_on():
-    """A trained demo model on per-pixel uniform noise gave 100 detections at scores of exactly 1.0,
+    """A trained demo model on per-pixel uniform noise gave dozens of detections at scores of exactly 1.0,
     kept in an arbitrary order, and failed a correct SavedModel's check ("boxes differ by 1"). The
     default image is noise on a 16-px grid, upsampled: neighbouring pixels differ by about 255 / 3 / 16
     on average (per-pixel uniform noise: 255 / 3 = 85), in [0, 255], the same for the same seed."""
