@@ -5,6 +5,7 @@ import pathlib
 import shutil
 
 import cv2
+import keras
 import numpy as np
 import pytest
 
@@ -27,17 +28,27 @@ from runtime.timing import LINEMOD_CAMERA, benchmark_image
 INPUT_SIZE = 128
 NUM_CLASSES = 3
 CAMERA_ARGUMENT = "572.4114,573.57043,325.2611,242.04899"
+TYPICAL_DEPTH = 500.0  # mm, the fixture's t_z
 
 
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
-    """A fresh φ=0 model, batch norm calibrated on a noise image, with its threshold in the
+    """A φ=0 model from a fixed seed, batch norm calibrated on a noise image, with its threshold in the
     widest score gap among the first 8 kept detections (so float noise between runtimes cannot
-    change which detections pass); its Keras outputs on that image, and the image as a PNG."""
+    change which detections pass); its Keras outputs on that image, and the image as a PNG.
+
+    The depth head's bias puts t_z near 500 mm, as in a trained Linemod model. Freshly initialised,
+    the heads give translations within 1 mm of zero, the residue of sums that cancel: the parity,
+    relative to the largest translation, then compared float noise with noise (CI once saw 1.0%
+    between TFLite and Keras on translations of 0.5 mm, an absolute 5e-3 mm)."""
     folder = tmp_path_factory.mktemp("export")
+    keras.utils.set_random_seed(0)
     training_model, prediction_model = model_lib.build_EfficientPose(
         0, NUM_CLASSES, input_size=INPUT_SIZE, score_threshold=0.0
     )
+    depth_head = training_model.get_layer("translation_net_init_z")  # shared with the prediction model
+    *kernels, bias = depth_head.get_weights()
+    depth_head.set_weights([*kernels, bias + TYPICAL_DEPTH / 1000.0])  # raw t_z times the scale 1000
     image_rgb = benchmark_image(seed=3)
     image, camera = prepare_inputs(image_rgb, LINEMOD_CAMERA, INPUT_SIZE, 1000.0)
     controlled = benchmarking.CountControlledModel(training_model, prediction_model, image, camera)
@@ -46,6 +57,8 @@ def calibrated(tmp_path_factory):
     set_score_threshold(prediction_model, threshold)
     reference = KerasPredictor(prediction_model).predict(image, camera)
     assert int((reference["labels"][0] >= 0).sum()) == count
+    depths = reference["translations"][0][:count, 2]
+    assert np.all((depths > 0.2 * TYPICAL_DEPTH) & (depths < 4 * TYPICAL_DEPTH)), depths  # a real scene's scale
     images = folder / "images"
     images.mkdir()
     cv2.imwrite(str(images / "0001.png"), cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR))  # lossless
