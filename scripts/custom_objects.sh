@@ -8,7 +8,7 @@
 # models, 24 images, 3 training steps at input 128): it checks that the commands work, not that the
 # model learns. SCALE=demo learns 3 models on 2 CPU cores (docs/custom_objects.md, "Demo scale"):
 # 2100 images (2000 training) of a 320x240 centre crop of the LM-O camera at 600-800 mm, within 30°
-# of a canonical view, and the `cpu-custom` recipe (2000 steps of 2 images at input 256, bounded by
+# of a canonical view, and the `cpu-custom` recipe (2800 steps of 2 images at input 256, bounded by
 # steps).
 # REAL_DATA=DIR (a BOP folder with the same object ids, e.g. ../shared/data/lmo_sample/bop) also
 # evaluates the model on those real images, restricted to OBJECT_IDS, into OUT/evaluation_real.json.

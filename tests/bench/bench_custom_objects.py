@@ -1,10 +1,10 @@
 """Demo scale of docs/custom_objects.md: LM-O models -> synthetic data -> training -> ADD(-S), synthetic and real.
 
 Runs ``SCALE=demo scripts/custom_objects.sh`` (3 LM-O models rendered at 600-800 mm within 30° of a
-canonical view, the ``cpu-custom`` recipe: 2000 steps of 2 images at input 256) with REAL_DATA set
+canonical view, the ``cpu-custom`` recipe: 2800 steps of 2 images at input 256) with REAL_DATA set
 to the real LM-O sample, then prints one summary of both evaluations: ADD(-S) per object,
 detections, box mAP, translation and rotation errors and the BOP19 AR, with the wall time of each
-stage. Not run in CI (about 37 minutes on 2 cores, 2026-12-22):
+stage. Not run in CI (about 45 minutes on 2 cores, 2026-12-22):
 
     flock /tmp/heavy.lock .venv/bin/python tests/bench/bench_custom_objects.py --out /tmp/custom_bench [--object-ids 8,9,10]
 """
