@@ -68,9 +68,10 @@ RECIPES = {
     # rendered at 600-800 mm, within 30° of a canonical view, 2000 training images; cpu-demo's
     # batch of 2 for 28 epochs of 100 steps (2800 steps, each training image seen 2.8 times; 2000
     # steps reached 19.0% ADD(-S), 2800 reach 26.7% in 39 minutes on 2 cores), evaluated every 4th
-    # epoch (an evaluation costs about 10 steps), with the separate transformation loss: over a
-    # 200 mm depth range the translation error stays large for long, and under the paper's ADD it
-    # drowns the rotation's gradient (core.config). docs/custom_objects.md has what it reaches.
+    # epoch (an evaluation of the 100 test images adds 10-20 s to its epoch), with the separate
+    # transformation loss: over a 200 mm depth range the translation error stays large for long,
+    # and under the paper's ADD it drowns the rotation's gradient (core.config).
+    # docs/custom_objects.md has what it reaches.
     "cpu-custom": {**_OVERFIT_RECIPE, "batch_size": 2, "steps": 100, "epochs": 28, "eval_every": 4,
                    "transformation_loss": "separate"},
 }

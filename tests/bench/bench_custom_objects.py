@@ -4,7 +4,7 @@ Runs ``SCALE=demo scripts/custom_objects.sh`` (3 LM-O models rendered at 600-800
 canonical view, the ``cpu-custom`` recipe: 2800 steps of 2 images at input 256) with REAL_DATA set
 to the real LM-O sample, then prints one summary of both evaluations: ADD(-S) per object,
 detections, box mAP, translation and rotation errors and the BOP19 AR, with the wall time of each
-stage. Not run in CI (about 45 minutes on 2 cores, 2026-12-22):
+stage. Not run in CI (45-51 minutes on 2 cores, 2026-12-22):
 
     flock /tmp/heavy.lock .venv/bin/python tests/bench/bench_custom_objects.py --out /tmp/custom_bench [--object-ids 8,9,10]
 """
