@@ -118,6 +118,10 @@ def build_parser():
         help="momentum of the batch-norm moving statistics, in [0, 1) (default: the model's, 0.997 / keras' 0.99); "
              "with trainable BN from random initialisation a low value (0.9) lets inference-mode "
              "statistics follow the training ones within tens of steps")
+    add("--drop-connect-rate", type=cli.probability, default=None,
+        help="stochastic depth of the EfficientNet backbone's blocks, in [0, 1], scaling keras' per-block rates (default: keras' and "
+             "the paper's 0.2); 0 turns it off, which a short training from random initialisation fits "
+             "faster with (the cpu-custom recipe)")
     add("--batch-size", type=cli.positive_int, default=DEFAULT_BATCH_SIZE, help="images per step (default: %(default)s)")
     add("--lr", type=cli.positive_float, default=DEFAULT_LEARNING_RATE, help="Adam learning rate, > 0 (default: %(default)g)")
     add("--warmup-steps", type=cli.non_negative_int, default=0, help="linear learning-rate warm-up over this many steps (default: %(default)s)")

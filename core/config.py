@@ -57,6 +57,10 @@ DEFAULT_PHI = 0
 DEFAULT_BATCH_SIZE = 1
 DEFAULT_LEARNING_RATE = 1e-4
 ADAM_CLIPNORM = 0.001
+# Stochastic depth ("drop connect") of the EfficientNet backbone at its last block, rising linearly
+# from 0 over the blocks (Tan & Le 2019, Sec. 5.2: survival probability 0.8): keras.applications'
+# default and the original EfficientPose's. train.py --drop-connect-rate changes it.
+KERAS_DROP_CONNECT_RATE = 0.2
 DEFAULT_EPOCHS = 500
 # The original's "epoch": 10 passes over the 179 training images of one Linemod object.
 DEFAULT_STEPS = 179 * 10

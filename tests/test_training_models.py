@@ -9,7 +9,7 @@ import pytest
 
 from core import run_config
 from core.config import ADAM_CLIPNORM, DEFAULT_LEARNING_RATE, LOSS_WEIGHTS
-from training.models import compile_model, set_batch_norm_momentum, uses_original_wiring
+from training.models import compile_model, set_batch_norm_momentum, set_drop_connect_rate, uses_original_wiring
 from training.optimizers import FusedAdam
 from weights.original import converted_training_info
 
@@ -48,6 +48,30 @@ def test_batch_norm_momentum_is_set_on_every_batch_norm_layer():
     assert model.get_layer("norm").momentum == 0.9
     with pytest.raises(SystemExit, match=r"--bn-momentum must be in \[0, 1\), got 1.0"):
         set_batch_norm_momentum(model, 1.0)
+
+
+def test_drop_connect_rate_scales_keras_per_block_rates_and_zero_makes_training_deterministic():
+    """Against keras' own EfficientNet built with that drop_connect_rate: the same rate per block."""
+    from keras.src.applications import efficientnet
+
+    def backbone(**kwargs):
+        return efficientnet.EfficientNet(1.0, 1.0, 224, name="b0", include_top=False, weights=None,
+                                         input_shape=(32, 32, 3), **kwargs)  # fmt: skip
+
+    def rates(model):
+        return {layer.name: layer.rate for layer in model.layers if layer.name.endswith("_drop")}
+
+    model = backbone()
+    assert set_drop_connect_rate(model, 0.1) == 9
+    assert rates(model) == pytest.approx(rates(backbone(drop_connect_rate=0.1)))
+    assert set_drop_connect_rate(model, 0.2) == 9  # scales keras' rates, not the last setting's
+    assert rates(model) == pytest.approx(rates(backbone()))
+    images = np.random.default_rng(0).uniform(0, 255, (2, 32, 32, 3)).astype("float32")
+    assert not np.allclose(model(images, training=True), model(images, training=True))  # branches dropped at random
+    set_drop_connect_rate(model, 0.0)
+    np.testing.assert_array_equal(model(images, training=True), model(images, training=True))
+    with pytest.raises(SystemExit, match=r"--drop-connect-rate must be in \[0, 1\], got 1.5"):
+        set_drop_connect_rate(model, 1.5)
 
 
 def test_the_original_wiring_follows_the_weights_or_the_resumed_run(tmp_path):

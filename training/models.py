@@ -4,16 +4,20 @@ Example:
     >>> training_model, prediction_model = build_training_models(args, strategy, train_generator)  # doctest: +SKIP
 """
 import os
+import re
 
 import keras
 
 import losses
 import model as model_lib
 from core import run_config
-from core.config import ADAM_CLIPNORM
+from core.config import ADAM_CLIPNORM, KERAS_DROP_CONNECT_RATE
 from training.distribute import multi_worker_model
 from training.optimizers import FusedAdam
 from weights.original import is_original_weights_file
+
+# keras.applications' EfficientNet names each block's drop-connect layer "block<stage><letter>_drop".
+DROP_CONNECT_LAYER = re.compile(r"block\d+[a-z]+_drop")
 
 
 def build_training_models(args, strategy, train_generator):
@@ -54,6 +58,8 @@ def build_models(args, num_classes):
         raise SystemExit(f"--weights {weights}: {error}") from error
     if args.bn_momentum is not None:
         set_batch_norm_momentum(models[0], args.bn_momentum)
+    if getattr(args, "drop_connect_rate", None) is not None:
+        set_drop_connect_rate(models[0], args.drop_connect_rate)
     return models
 
 
@@ -81,6 +87,29 @@ def set_batch_norm_momentum(training_model, momentum):
     for layer in training_model._flatten_layers(include_self=False):
         if isinstance(layer, keras.layers.BatchNormalization):
             layer.momentum = float(momentum)
+
+
+def set_drop_connect_rate(training_model, rate):
+    """Sets the backbone's stochastic depth (drop-connect) to ``rate`` at its last block (before tracing).
+
+    keras.applications' EfficientNet drops a residual block's branch per sample with a rate that
+    grows linearly with the block index up to ``KERAS_DROP_CONNECT_RATE`` (0.2, the EfficientNet
+    paper's and the original EfficientPose's); every block's rate is scaled by
+    ``rate / KERAS_DROP_CONNECT_RATE``, so 0 turns it off. It acts in training only.
+
+    Returns:
+        int: the number of drop-connect layers changed (9 in B0).
+    """
+    if not 0.0 <= rate <= 1.0:
+        raise SystemExit(f"--drop-connect-rate must be in [0, 1], got {rate}")
+    changed = 0
+    for layer in training_model._flatten_layers(include_self=False):
+        if isinstance(layer, keras.layers.Dropout) and DROP_CONNECT_LAYER.fullmatch(layer.name):
+            base = getattr(layer, "_keras_drop_connect_rate", layer.rate)
+            layer._keras_drop_connect_rate = base
+            layer.rate = base * rate / KERAS_DROP_CONNECT_RATE
+            changed += 1
+    return changed
 
 
 def compile_model(training_model, generator, args):
