@@ -161,6 +161,10 @@ def build_parser():
         help="save test images with ground-truth and predicted cuboids here at each evaluation")
     add("--no-color-augmentation", action="store_true", help="no colour-space augmentation")
     add("--no-6dof-augmentation", action="store_true", help="no 6D (rotation and scale) augmentation")
+    add("--color-augmentation", dest="no_color_augmentation", action="store_false",
+        help="colour-space augmentation even if the recipe turns it off (cpu-demo, cpu-custom)")
+    add("--6dof-augmentation", dest="no_6dof_augmentation", action="store_false",
+        help="6D augmentation even if the recipe turns it off (cpu-demo, cpu-custom)")
     add("--multiprocessing", action="store_true", help="load batches in worker processes instead of threads")
     add("--workers", type=cli.positive_int, default=DEFAULT_WORKERS,
         help="parallel batch loaders (keras PyDataset workers; 1 loads in the training thread); default: %(default)s")

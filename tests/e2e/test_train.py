@@ -129,6 +129,10 @@ def test_recipe_sets_defaults_and_explicit_options_win(datasets):
         assert getattr(demo, key) == value, key
     overridden = train.parse_args(["--recipe", "cpu-demo", "--lr", "5e-5", "occlusion", root])
     assert overridden.lr == 5e-5
+    assert demo.no_color_augmentation and demo.no_6dof_augmentation
+    augmented = train.parse_args(["--recipe", "cpu-demo", "--color-augmentation", "--6dof-augmentation", "occlusion", root])
+    assert not augmented.no_color_augmentation and not augmented.no_6dof_augmentation
+    assert (augmented.lr, augmented.batch_size) == (demo.lr, demo.batch_size)
 
 
 def test_help_names_the_recipes(capsys):
