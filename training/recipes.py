@@ -67,13 +67,15 @@ RECIPES = {
     # SCALE=demo of scripts/custom_objects.sh (docs/custom_objects.md): 3 of the user's CAD models
     # rendered at 600-800 mm, within 30° of a canonical view, 2000 training images; cpu-demo's
     # batch of 2 for 28 epochs of 100 steps (2800 steps, each training image seen 2.8 times; 2000
-    # steps reached 19.0% ADD(-S), 2800 reach 26.7% in 39 minutes on 2 cores), evaluated every 4th
+    # steps reached 19.0% ADD(-S), 2800 reach 27.3% in 35 minutes on 2 cores), evaluated every 4th
     # epoch (an evaluation of the 100 test images adds 10-20 s to its epoch), with the separate
     # transformation loss: over a 200 mm depth range the translation error stays large for long,
-    # and under the paper's ADD it drowns the rotation's gradient (core.config).
-    # docs/custom_objects.md has what it reaches.
+    # and under the paper's ADD it drowns the rotation's gradient (core.config); and without the
+    # backbone's stochastic depth, noise that a model this far from fitting its training images
+    # (27.6% ADD(-S) on them, 26.7% on the test images) does not need: 27.3% instead of 26.7%, in
+    # 35 minutes. docs/custom_objects.md has what it reaches and the levers measured.
     "cpu-custom": {**_OVERFIT_RECIPE, "batch_size": 2, "steps": 100, "epochs": 28, "eval_every": 4,
-                   "transformation_loss": "separate"},
+                   "transformation_loss": "separate", "drop_connect_rate": 0.0},
 }
 
 
