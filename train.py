@@ -120,8 +120,7 @@ def build_parser():
              "statistics follow the training ones within tens of steps")
     add("--drop-connect-rate", type=cli.probability, default=None,
         help="stochastic depth of the EfficientNet backbone's blocks, in [0, 1], scaling keras' per-block rates (default: keras' and "
-             "the paper's 0.2); 0 turns it off, which a short training from random initialisation fits "
-             "faster with (the cpu-custom recipe)")
+             "the paper's 0.2); 0 turns it off, as the cpu-custom recipe does")
     add("--batch-size", type=cli.positive_int, default=DEFAULT_BATCH_SIZE, help="images per step (default: %(default)s)")
     add("--lr", type=cli.positive_float, default=DEFAULT_LEARNING_RATE, help="Adam learning rate, > 0 (default: %(default)g)")
     add("--warmup-steps", type=cli.non_negative_int, default=0, help="linear learning-rate warm-up over this many steps (default: %(default)s)")

@@ -16,7 +16,7 @@ import model as model_lib
 from core import anchors as anchor_lib
 from core import run_config
 from core.config import DEFAULT_LEARNING_RATE, IMAGENET_MEAN_RGB, IMAGENET_STD_RGB, LOSS_WEIGHTS
-from training.models import compile_model, set_batch_norm_momentum
+from training.models import compile_model, set_batch_norm_momentum, set_drop_connect_rate
 from weights.original import WeightsFormatError, is_original_weights_file, read_original_weights
 
 
@@ -127,9 +127,7 @@ def build_training_step_model(args, settings, generator, options):
                          f"classes: {error}") from error
     if options.bn_momentum is not None:
         set_batch_norm_momentum(training_model, options.bn_momentum)
-    for layer in training_model.layers:
-        if isinstance(layer, keras.layers.Dropout):
-            layer.rate = 0.0  # the backbone's drop-connect: random per step
+    set_drop_connect_rate(training_model, 0.0)  # the backbone's drop-connect: random per step
     compile_model(training_model, generator, options)
     return training_model
 
