@@ -121,6 +121,10 @@ def build_parser():
     add("--drop-connect-rate", type=cli.probability, default=None,
         help="stochastic depth of the EfficientNet backbone's blocks, in [0, 1], scaling keras' per-block rates (default: keras' and "
              "the paper's 0.2); 0 turns it off, as the cpu-custom recipe does")
+    add("--pose-prior", choices=("zero", "data"), default="zero",
+        help="where the rotation and depth heads start when they train from random weights (no --weights file, no "
+             "--resume): zero, the original's (the identity rotation at depth 0); data, the training split's mean "
+             "rotation and depth, written into the heads' biases (the cpu-custom recipe's)")
     add("--batch-size", type=cli.positive_int, default=DEFAULT_BATCH_SIZE, help="images per step (default: %(default)s)")
     add("--lr", type=cli.positive_float, default=DEFAULT_LEARNING_RATE, help="Adam learning rate, > 0 (default: %(default)g)")
     add("--warmup-steps", type=cli.non_negative_int, default=0, help="linear learning-rate warm-up over this many steps (default: %(default)s)")

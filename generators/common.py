@@ -207,6 +207,20 @@ class Generator(keras.utils.PyDataset):
         """(C, M, 3) float32 model points stacked by class index, for the transformation loss."""
         return np.stack([self.model_points[label] for label in range(self.num_classes())])
 
+    def annotated_poses(self):
+        """Every instance's pose in the split, from the annotations alone (no image or mask is read).
+
+        Returns:
+            tuple[np.ndarray, np.ndarray]: (N, 3) axis-angle rotations (radians) and (N, 3)
+            translations (dataset unit) of all N instances, image by image.
+        """
+        rotations, translations = [np.zeros((0, 3))], [np.zeros((0, 3))]
+        for image_index in range(self.size()):
+            annotations = self._read_annotations(image_index)
+            rotations.append(np.asarray(annotations["rotations"], np.float64).reshape(-1, 3))
+            translations.append(np.asarray(annotations["translations"], np.float64).reshape(-1, 3))
+        return np.concatenate(rotations), np.concatenate(translations)
+
     def symmetric_flags(self):
         """(C,) bool, True for symmetric classes."""
         return np.array([self.is_symmetric(label) for label in range(self.num_classes())], dtype=bool)

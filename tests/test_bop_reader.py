@@ -65,3 +65,23 @@ def test_object_ids_option_selects_the_objects(lmo_sample):
     assert reader.object_ids == [1, 5] and reader.num_classes() == 2
     with pytest.raises(SystemExit):
         parser.parse_args(["bop", str(lmo_sample / "bop"), "--object-ids", "one"])
+
+
+def test_annotated_poses_are_the_scene_gt_poses_of_the_kept_instances(dataset):
+    """Generator.annotated_poses (the --pose-prior statistics) against scene_gt.json read here, with OpenCV."""
+    import cv2
+    import numpy as np
+
+    root, first = dataset
+    scene_gt = json.loads((root / "train" / "000000" / "scene_gt.json").read_text())
+    poses = [(cv2.Rodrigues(np.reshape(entry["cam_R_m2c"], (3, 3)))[0].ravel(), entry["cam_t_m2c"])
+             for image_id in sorted(scene_gt, key=int) for entry in scene_gt[image_id]]  # fmt: skip
+    kept = BOPGenerator(str(root), train=True, split="train", input_size=64, min_visible_fraction=0.0)
+    rotations, translations = kept.annotated_poses()
+    np.testing.assert_allclose(rotations, [rotation for rotation, _ in poses], atol=1e-6)
+    np.testing.assert_allclose(translations, [translation for _, translation in poses], atol=1e-6)
+    # The default reader drops the 5% visible instance (the first of the first image), and so do its poses.
+    assert first == min(int(image_id) for image_id in scene_gt)
+    rotations, translations = BOPGenerator(str(root), train=True, split="train", input_size=64).annotated_poses()
+    np.testing.assert_allclose(translations, [translation for _, translation in poses[1:]], atol=1e-6)
+    assert rotations.shape == (3, 3)

@@ -81,3 +81,27 @@ def test_the_original_wiring_follows_the_weights_or_the_resumed_run(tmp_path):
     converted_training_info(0, 1, 512).write(os.path.join(tmp_path, run_config.FILENAME))
     assert uses_original_wiring(argparse.Namespace(resume=str(tmp_path), weights=None)) is True
     assert uses_original_wiring(argparse.Namespace(resume=str(tmp_path / "no_info"), weights=None)) is False
+
+
+def test_pose_prior_is_the_chordal_mean_rotation_and_the_mean_depth():
+    """Rotations turned ±0.3 rad about x and about y from R0 average to R0 by symmetry (scipy's
+    chordal mean); the depth is the mean t_z over translation_scale; an empty split is refused."""
+    from scipy.spatial.transform import Rotation
+
+    from training.models import heads_start_random, pose_prior
+
+    base = Rotation.from_euler("xz", [115, 30], degrees=True)
+    turns = Rotation.from_rotvec([[0.3, 0, 0], [-0.3, 0, 0], [0, 0.3, 0], [0, -0.3, 0]])
+    rotations = (turns * base).as_rotvec()
+    translations = np.array([[0, 0, 600.0], [10, 0, 700.0], [0, 5, 800.0], [0, 0, 900.0]])
+    generator = types.SimpleNamespace(annotated_poses=lambda: (rotations, translations), translation_scale=1000.0)
+    rotation_vector, depth, count = pose_prior(generator)
+    np.testing.assert_allclose(rotation_vector, base.as_rotvec(), atol=1e-9)
+    assert depth == pytest.approx(0.75) and count == 4
+    generator.annotated_poses = lambda: (np.zeros((0, 3)), np.zeros((0, 3)))
+    with pytest.raises(SystemExit, match="no annotated object instance"):
+        pose_prior(generator)
+    # Only heads that start from random weights get the prior.
+    assert heads_start_random(argparse.Namespace(resume=None, weights="imagenet"))
+    assert not heads_start_random(argparse.Namespace(resume=None, weights="model.weights.h5"))
+    assert not heads_start_random(argparse.Namespace(resume="run", weights=None))

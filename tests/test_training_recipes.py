@@ -67,7 +67,8 @@ def test_the_custom_objects_demo_is_bounded_by_steps_and_its_poses_are_not_trivi
     args = train.parse_args(["--recipe", "cpu-custom", "bop", "."])
     assert args.time_budget is None
     assert (args.epochs, args.steps, args.batch_size, args.input_size) == (28, 100, 2, 256)
-    assert args.drop_connect_rate == 0.0 and args.transformation_loss == "separate"
+    assert args.drop_connect_rate == 0.0 and args.transformation_loss == "separate" and args.pose_prior == "data"
+    assert train.parse_args(["bop", "."]).pose_prior == "zero"  # the original's start, outside the recipe
     script = (pathlib.Path(__file__).resolve().parents[1] / "scripts" / "custom_objects.sh").read_text()
     assert "--time-budget" not in script
     demo = script[script.index("\n  demo)"):script.index(";;", script.index("\n  demo)"))]

@@ -7,6 +7,8 @@ import os
 import re
 
 import keras
+import numpy as np
+from scipy.spatial.transform import Rotation
 
 import losses
 import model as model_lib
@@ -31,10 +33,39 @@ def build_training_models(args, strategy, train_generator):
     """
     with strategy.scope():
         training_model, prediction_model = build_models(args, train_generator.num_classes())
+        if getattr(args, "pose_prior", "zero") == "data" and heads_start_random(args):
+            rotation_vector, depth, count = pose_prior(train_generator)
+            model_lib.set_pose_prior(training_model, rotation_vector, depth)
+            print(f"Pose prior (--pose-prior data): the pose heads start at the mean of the {count} training "
+                  f"instances, a rotation of {np.degrees(np.linalg.norm(rotation_vector)):.1f}° and a depth of "
+                  f"{depth * train_generator.translation_scale:.1f}")
         if args.strategy == "multi-worker":
             training_model = multi_worker_model(training_model)
         compile_model(training_model, train_generator, args)
     return training_model, prediction_model
+
+
+def heads_start_random(args):
+    """Whether the pose heads start from random weights: no ``--resume`` and no ``--weights`` file."""
+    return not args.resume and args.weights in (None, "imagenet")
+
+
+def pose_prior(generator):
+    """The pose the heads start at under ``--pose-prior data``: the training split's mean pose.
+
+    Returns:
+        tuple[np.ndarray, float, int]: the (3,) axis-angle (radians) of the instances' mean rotation
+        (scipy's ``Rotation.mean``, the chordal L2 mean), their mean t_z in network depth units
+        (dataset units / ``translation_scale``), and the number of instances.
+
+    Raises:
+        SystemExit: the split has no annotated instance.
+    """
+    rotations, translations = generator.annotated_poses()
+    if not len(rotations):
+        raise SystemExit("--pose-prior data: the training split has no annotated object instance")
+    mean_rotation = Rotation.from_rotvec(rotations).mean().as_rotvec()
+    return mean_rotation, float(np.mean(translations[:, 2]) / generator.translation_scale), len(rotations)
 
 
 def build_models(args, num_classes):

@@ -73,9 +73,12 @@ RECIPES = {
     # and under the paper's ADD it drowns the rotation's gradient (core.config); and without the
     # backbone's stochastic depth, noise that a model this far from fitting its training images
     # (27.6% ADD(-S) on them, 26.7% on the test images) does not need: 27.3% instead of 26.7%, in
-    # 35 minutes. docs/custom_objects.md has what it reaches and the levers measured.
+    # 35 minutes; and with the pose heads started at the training split's mean pose
+    # (--pose-prior data: the heads otherwise start at the identity rotation at depth 0, 700 mm and
+    # 117° away): the translation error after 400 steps 52 mm instead of 67, and the same 27% at the end.
+    # docs/custom_objects.md has what it reaches and the levers measured.
     "cpu-custom": {**_OVERFIT_RECIPE, "batch_size": 2, "steps": 100, "epochs": 28, "eval_every": 4,
-                   "transformation_loss": "separate", "drop_connect_rate": 0.0},
+                   "transformation_loss": "separate", "drop_connect_rate": 0.0, "pose_prior": "data"},
 }
 
 
