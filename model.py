@@ -73,41 +73,6 @@ ORIGINAL_BIFPN_OUTPUT_NODES = (3, 2, 1, 0, 7)
 ORIGINAL_UNFROZEN_BATCH_NORMS = re.compile(r"bifpn\d+_node\d+_bn")
 
 
-# The initial (pre-refinement) pose heads, whose biases set_pose_prior writes, and the factor between
-# the rotation heads' output and the axis-angle in radians.
-ROTATION_INIT_HEAD = "rotation_net_init_predict"
-DEPTH_INIT_HEAD = "translation_net_init_z"
-ROTATION_SCALE = math.pi
-
-
-def set_pose_prior(training_model, rotation_vector, depth):
-    """Starts the pose heads at a prior pose: every anchor predicts ``rotation_vector`` and ``depth``.
-
-    The pose analogue of the classification head's prior-probability bias. Built from random
-    weights, the heads predict about zero: the identity rotation and a depth of 0, however far the
-    objects are. Writing the prior into the biases of the initial heads (the refinement starts at
-    them, its deltas at about 0) spares the first hundreds of steps of moving those biases there.
-
-    Args:
-        training_model (keras.Model): a model of :func:`build_EfficientPose`, with pose heads.
-        rotation_vector (array-like): (3,) axis-angle in radians.
-        depth (float): t_z in network depth units (dataset units / translation_scale).
-
-    Raises:
-        ValueError: the model has no pose heads, or a value is not finite.
-    """
-    rotation_vector = np.asarray(rotation_vector, np.float64).reshape(-1)
-    if rotation_vector.shape != (3,) or not np.all(np.isfinite(rotation_vector)) or not np.isfinite(depth):
-        raise ValueError(f"the pose prior must be a finite (3,) rotation vector and depth, got {rotation_vector} and {depth}")
-    try:
-        rotation_head, depth_head = (training_model.get_layer(name) for name in (ROTATION_INIT_HEAD, DEPTH_INIT_HEAD))
-    except ValueError:
-        raise ValueError("set_pose_prior: the model has no pose heads") from None
-    rotation_bias = np.tile(rotation_vector / ROTATION_SCALE, rotation_head.bias.shape[0] // 3)
-    rotation_head.bias.assign(rotation_bias.astype(np.float32))
-    depth_head.bias.assign(np.full(depth_head.bias.shape, depth, np.float32))
-
-
 def _batch_norm(name):
     # layers.BatchNormalization: Keras 2's moving-variance update (the unbiased batch variance),
     # which the original trained with; everything else is keras' layer.
@@ -378,12 +343,12 @@ def build_rotation_subnet(features, parameters, num_anchors, num_rotation_parame
     width, depth = parameters.bifpn_width, parameters.subnet_depth
     convs = [_separable_conv(width, f"rotation_net_conv{i}") for i in range(depth)]
     channels = num_anchors * num_rotation_parameters
-    initial_head = _separable_conv(channels, ROTATION_INIT_HEAD)
+    initial_head = _separable_conv(channels, "rotation_net_init_predict")
     stacked = _shared_conv_stack(features, convs, _group_norm_factory(parameters.num_groups_gn), "rotation_net")
     initial = [[initial_head(feature)] for feature in stacked]
     refined = _iterative_subnet(stacked, initial, [("predict", channels)], parameters, "rotation_net")
     raw = _flatten_levels([outputs[0] for outputs in refined], num_rotation_parameters, "rotation_raw")
-    return efficientpose_layers.ScaleRotation(ROTATION_SCALE, name="rotation")(raw)
+    return efficientpose_layers.ScaleRotation(math.pi, name="rotation")(raw)
 
 
 def build_translation_subnet(features, parameters, num_anchors):
@@ -396,7 +361,7 @@ def build_translation_subnet(features, parameters, num_anchors):
     width, depth = parameters.bifpn_width, parameters.subnet_depth
     convs = [_separable_conv(width, f"translation_net_conv{i}") for i in range(depth)]
     xy_head = _separable_conv(num_anchors * 2, "translation_net_init_xy")
-    z_head = _separable_conv(num_anchors, DEPTH_INIT_HEAD)
+    z_head = _separable_conv(num_anchors, "translation_net_init_z")
     stacked = _shared_conv_stack(features, convs, _group_norm_factory(parameters.num_groups_gn), "translation_net")
     initial = [[xy_head(feature), z_head(feature)] for feature in stacked]
     spec = [("xy", num_anchors * 2), ("z", num_anchors)]

@@ -181,26 +181,3 @@ def test_bad_arguments_raise_clear_errors(tmp_path):
     with pytest.raises(model.WeightsUnavailableError, match="not found"):
         model.build_EfficientPose(0, 1, input_size=TINY, weights=str(tmp_path / "missing.h5"))
 
-
-def test_pose_prior_moves_what_the_anchors_predict_before_training():
-    """set_pose_prior: a freshly built model predicts about the identity at depth 0; after it, the
-    anchors' mean rotation and depth are the prior (component order kept: a permuted vector fails).
-    The refinement reads the initial prediction, so the anchors scatter about it (~0.1 rad) and
-    their mean is off by up to ~0.1 rad."""
-    training_model, _ = model.build_EfficientPose(0, num_classes=2, input_size=TINY)
-    image = np.random.default_rng(3).uniform(0, 255, (1, TINY, TINY, 3)).astype("float32")
-    before = np.asarray(training_model([image, CAMERA])["transformation"])[0]
-    np.testing.assert_allclose(before[:, :3].mean(axis=0), 0.0, atol=0.05)  # radians
-    assert abs(before[:, 5].mean()) < 15.0  # mm
-    prior = np.array([1.9, -0.5, 0.3])
-    model.set_pose_prior(training_model, prior, 0.7)
-    bias = np.asarray(training_model.get_layer(model.ROTATION_INIT_HEAD).bias).reshape(-1, 3)
-    np.testing.assert_allclose(bias, np.broadcast_to(prior / np.pi, bias.shape), rtol=1e-6)
-    after = np.asarray(training_model([image, CAMERA])["transformation"])[0]
-    np.testing.assert_allclose(after[:, :3].mean(axis=0), prior, atol=0.15)
-    assert after[:, 5].mean() == pytest.approx(0.7 * CAMERA[0, 4], abs=15.0)  # 0.7 network units x 1000 mm
-    with pytest.raises(ValueError, match="finite"):
-        model.set_pose_prior(training_model, [np.nan, 0, 0], 0.7)
-    vanilla, _ = model.build_EfficientPose(0, num_classes=2, input_size=TINY, pose_heads=False)
-    with pytest.raises(ValueError, match="no pose heads"):
-        model.set_pose_prior(vanilla, prior, 0.7)

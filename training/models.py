@@ -35,7 +35,7 @@ def build_training_models(args, strategy, train_generator):
         training_model, prediction_model = build_models(args, train_generator.num_classes())
         if getattr(args, "pose_prior", "zero") == "data" and heads_start_random(args):
             rotation_vector, depth, count = pose_prior(train_generator)
-            model_lib.set_pose_prior(training_model, rotation_vector, depth)
+            set_pose_prior(training_model, rotation_vector, depth)
             print(f"Pose prior (--pose-prior data): the pose heads start at the mean of the {count} training "
                   f"instances, a rotation of {np.degrees(np.linalg.norm(rotation_vector)):.1f}° and a depth of "
                   f"{depth * train_generator.translation_scale:.1f}")
@@ -43,6 +43,42 @@ def build_training_models(args, strategy, train_generator):
             training_model = multi_worker_model(training_model)
         compile_model(training_model, train_generator, args)
     return training_model, prediction_model
+
+
+# The initial (pre-refinement) pose heads of model.py, whose biases set_pose_prior writes, and the
+# layer that scales the rotation heads' output to radians.
+ROTATION_INIT_HEAD = "rotation_net_init_predict"
+DEPTH_INIT_HEAD = "translation_net_init_z"
+ROTATION_SCALE_LAYER = "rotation"
+
+
+def set_pose_prior(training_model, rotation_vector, depth):
+    """Starts the pose heads at a prior pose: every anchor predicts about ``rotation_vector`` and ``depth``.
+
+    The pose analogue of the classification head's prior-probability bias. Built from random
+    weights, the heads predict about zero: the identity rotation and a depth of 0, however far the
+    objects are. Writing the prior into the biases of the initial heads (the refinement starts at
+    them, its deltas near 0) spares the first hundreds of steps of moving those biases there.
+
+    Args:
+        training_model (keras.Model): a model of ``model.build_EfficientPose``, with pose heads.
+        rotation_vector (array-like): (3,) axis-angle in radians.
+        depth (float): t_z in network depth units (dataset units / translation_scale).
+
+    Raises:
+        ValueError: the model has no pose heads, or a value is not finite.
+    """
+    rotation_vector = np.asarray(rotation_vector, np.float64).reshape(-1)
+    if rotation_vector.shape != (3,) or not np.all(np.isfinite(rotation_vector)) or not np.isfinite(depth):
+        raise ValueError(f"the pose prior must be a finite (3,) rotation vector and depth, got {rotation_vector} and {depth}")
+    try:
+        rotation_head, depth_head, scale = (training_model.get_layer(name)
+                                            for name in (ROTATION_INIT_HEAD, DEPTH_INIT_HEAD, ROTATION_SCALE_LAYER))  # fmt: skip
+    except ValueError:
+        raise ValueError("set_pose_prior: the model has no pose heads") from None
+    raw = rotation_vector / scale.get_config()["factor"]
+    rotation_head.bias.assign(np.tile(raw, rotation_head.bias.shape[0] // 3).astype(np.float32))
+    depth_head.bias.assign(np.full(depth_head.bias.shape, depth, np.float32))
 
 
 def heads_start_random(args):
