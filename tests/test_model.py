@@ -180,4 +180,3 @@ def test_bad_arguments_raise_clear_errors(tmp_path):
         model.build_EfficientPose(0, 0)
     with pytest.raises(model.WeightsUnavailableError, match="not found"):
         model.build_EfficientPose(0, 1, input_size=TINY, weights=str(tmp_path / "missing.h5"))
-

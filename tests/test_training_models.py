@@ -116,6 +116,7 @@ def test_pose_prior_moves_what_the_anchors_predict_before_training():
     from training.models import ROTATION_INIT_HEAD, set_pose_prior
 
     camera = np.array([[572.4, 573.6, 325.3, 242.0, 1000.0, 0.25]], "float32")  # translation scale 1000 mm
+    keras.utils.set_random_seed(0)  # the margins below hold for a given initialisation, not for every one
     training_model, _ = model_lib.build_EfficientPose(0, num_classes=2, input_size=128)
     image = np.random.default_rng(3).uniform(0, 255, (1, 128, 128, 3)).astype("float32")
     before = np.asarray(training_model([image, camera])["transformation"])[0]

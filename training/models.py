@@ -38,7 +38,7 @@ def build_training_models(args, strategy, train_generator):
             set_pose_prior(training_model, rotation_vector, depth)
             print(f"Pose prior (--pose-prior data): the pose heads start at the mean of the {count} training "
                   f"instances, a rotation of {np.degrees(np.linalg.norm(rotation_vector)):.1f}° and a depth of "
-                  f"{depth * train_generator.translation_scale:.1f}")
+                  f"{depth * train_generator.translation_scale:.1f} (dataset units)")
         if args.strategy == "multi-worker":
             training_model = multi_worker_model(training_model)
         compile_model(training_model, train_generator, args)
