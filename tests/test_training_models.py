@@ -66,7 +66,10 @@ def test_drop_connect_rate_scales_keras_per_block_rates_and_zero_makes_training_
     assert rates(model) == pytest.approx(rates(backbone(drop_connect_rate=0.1)))
     assert set_drop_connect_rate(model, 0.2) == 9  # scales keras' rates, not the last setting's
     assert rates(model) == pytest.approx(rates(backbone()))
-    images = np.random.default_rng(0).uniform(0, 255, (2, 32, 32, 3)).astype("float32")
+    # 16 samples x 9 blocks of independent drops: two calls drop the same set with a chance of about 1e-6
+    # (with 2 samples it was a few percent, and it happened once in CI).
+    keras.utils.set_random_seed(0)
+    images = np.random.default_rng(0).uniform(0, 255, (16, 32, 32, 3)).astype("float32")
     assert not np.allclose(model(images, training=True), model(images, training=True))  # branches dropped at random
     set_drop_connect_rate(model, 0.0)
     np.testing.assert_array_equal(model(images, training=True), model(images, training=True))
